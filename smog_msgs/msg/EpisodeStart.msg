@@ -1,0 +1,17 @@
+# Starts an episode: where each drone begins and with how much budget. Step 0 of the
+# episode is the sensing at these start cells.
+
+# stamp: time of the start; frame_id: the map frame ("map").
+std_msgs/Header header
+
+# Episode number, counting from 0.
+uint32 episode
+
+# Drone names, parallel to start_cells and budgets.
+string[] drone_ids
+
+# Start grid cell per drone (row * width + col).
+uint32[] start_cells
+
+# Initial flight budget per drone, metres (B_max of the paper).
+float64[] budgets
