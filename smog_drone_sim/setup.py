@@ -13,6 +13,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.yaml')),
+        ('share/' + package_name + '/scenarios', glob('scenarios/*.*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -20,5 +21,7 @@ setup(
     maintainer_email='smog-maintainers@example.org',
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': [
+        'scenario_stats = smog_drone_sim.scenario_stats:main',
+    ]},
 )
