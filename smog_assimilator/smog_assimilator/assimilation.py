@@ -100,6 +100,11 @@ class Assimilation:
         self.x_a = None
         self.result: SlotResult | None = None
 
+    @property
+    def observed_cells(self) -> np.ndarray:
+        """Every cell observed so far this episode, in order, with repeats."""
+        return np.concatenate(self._cells) if self._cells else np.zeros(0, np.int64)
+
     def _mae(self, x):
         return None if self.truth is None else float(np.mean(np.abs(self.truth - x)))
 

@@ -1,0 +1,474 @@
+"""Navigation policies: the baselines a user would pick instead of the MARL, and the learned one.
+
+One policy serves the whole team: `joint_actions(view) -> (N,) int` in the env's action
+encoding (0..n-1 fly to that cell, n = land). The in-process env calls it once per slot; each
+per-drone ROS policy node builds the same `TeamView` from the global state it receives, calls
+the same policy and keeps its own entry. That only works if a policy is a pure function of
+(view, constructor arguments): randomness comes from
+`np.random.default_rng([seed, view.episode, view.step])`, never from state kept between
+calls, so N nodes agree on the joint action (e.g. "no two drones pick the same cell") without
+talking to each other.
+
+Policies (DESIGN.md "Baselines a user would pick instead"):
+- RandomNavigation: the paper's baseline (V.A): uniform over legal moves, distinct targets.
+- Lawnmower: the boustrophedon survey practitioners fly, one row strip per drone.
+- GreedyVariance: classical sensor placement, sequential greedy on the BLUE posterior variance.
+- LearnedPolicy: the trained independent C51 learners, greedy (or epsilon-greedy).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import LinAlgError, cholesky, solve_triangular
+
+from smog_assimilator.blue import BlueParams
+from smog_drone_sim.background import correlation_matrix
+from smog_drone_sim.grid import Grid
+from smog_drone_sim.kinematics import Fleet
+
+from .observation import encode_observations, encode_state
+
+__all__ = [
+    'TeamView', 'view_from_state', 'view_from_env', 'Policy', 'RandomNavigation', 'Lawnmower',
+    'GreedyVariance', 'LearnedPolicy', 'POLICY_NAMES', 'make_policy', 'run_episode',
+]
+
+POLICY_NAMES = ('random', 'lawnmower', 'greedy_variance', 'greedy')
+
+# Dense n x n posterior covariance: 10^4 cells is already ~0.8 GB per matrix.
+GREEDY_MAX_N = 10_000
+_MAX_JITTER = 1e-4  # same ceiling as blue.py's jitter escalation
+
+
+def _frozen(a, dtype, name, shape=None):
+    arr = np.array(a, dtype=dtype)
+    if shape is not None and arr.shape != shape:
+        raise ValueError(f'TeamView.{name} must have shape {shape}, got {arr.shape}')
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class TeamView:
+    """Everything a policy may look at in one slot (the same in the env and in every node).
+
+    cells, budgets (m), active: (N,) per drone. action_mask: (N, n + 1) bool, the env's
+    legal actions (build it with `view_from_state`, which applies the Fleet's budget rule).
+    x_a, variance: (n,) current analysis and its posterior variance; x_b: (n,) background,
+    or None when the caller has none (GreedyVariance needs it). observed_cells: every cell
+    sensed so far this episode, repeats included, in order. Arrays are read-only copies.
+    """
+
+    grid: Grid
+    episode: int
+    step: int
+    cells: np.ndarray
+    budgets: np.ndarray
+    active: np.ndarray
+    action_mask: np.ndarray
+    x_a: np.ndarray
+    variance: np.ndarray
+    x_b: np.ndarray | None = None
+    observed_cells: np.ndarray = ()
+
+    def __post_init__(self):
+        if not isinstance(self.grid, Grid):
+            raise TypeError(f'grid must be a Grid, got {type(self.grid).__name__}')
+        for name in ('episode', 'step'):
+            v = getattr(self, name)
+            # They seed the policies' rng (SeedSequence entropy): non-negative integers only.
+            if isinstance(v, bool) or int(v) != v or v < 0:
+                raise ValueError(f'TeamView.{name} must be an integer >= 0, got {v!r}')
+            object.__setattr__(self, name, int(v))
+        cells = np.asarray(self.cells).reshape(-1)
+        N, n = cells.size, self.grid.n
+        if N == 0:
+            raise ValueError('TeamView needs at least one drone')
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_('cells', _frozen(self.grid._check_cells(cells), np.int64, 'cells'))
+        set_('budgets', _frozen(self.budgets, np.float64, 'budgets', (N,)))
+        set_('active', _frozen(self.active, bool, 'active', (N,)))
+        set_('action_mask', _frozen(self.action_mask, bool, 'action_mask', (N, n + 1)))
+        if not self.action_mask.any(axis=1).all():
+            raise ValueError('every row of action_mask needs a legal action')
+        set_('x_a', _frozen(self.x_a, np.float64, 'x_a', (n,)))
+        set_('variance', _frozen(self.variance, np.float64, 'variance', (n,)))
+        if self.x_b is not None:
+            set_('x_b', _frozen(self.x_b, np.float64, 'x_b', (n,)))
+        obs = np.asarray(self.observed_cells).reshape(-1)
+        set_('observed_cells', _frozen(self.grid._check_cells(obs) if obs.size
+                                       else np.zeros(0, np.int64), np.int64, 'observed_cells'))
+
+    @property
+    def n_drones(self) -> int:
+        return self.cells.size
+
+    @property
+    def land(self) -> int:
+        """The land action's index (n)."""
+        return self.grid.n
+
+
+def view_from_state(grid: Grid, episode: int, step: int, cells, budgets, active, x_a, variance,
+                    x_b=None, observed_cells=(), speed: float = 5.0,
+                    hover: float = 5.0) -> TeamView:
+    """A TeamView from what a global-state message carries; the mask comes from the Fleet.
+
+    The legal-action mask is computed by smog_drone_sim.kinematics.Fleet itself (reset to the
+    given cells and budgets, inactive drones marked landed), so a node and the env can never
+    disagree on the budget rule. speed/hover do not change the mask today; they are passed
+    so that a rule that comes to depend on them is applied with the mission's values.
+    """
+    cells = np.asarray(cells).reshape(-1)
+    budgets = np.asarray(budgets, dtype=np.float64).reshape(-1)
+    active = np.asarray(active, dtype=bool).reshape(-1)
+    if not (cells.size == budgets.size == active.size):
+        raise ValueError(f'cells, budgets and active must have one entry per drone, got '
+                         f'{cells.size}, {budgets.size}, {active.size}')
+    fleet = Fleet(grid, budgets, speed=speed, hover=hover)
+    fleet.reset(cells, budgets)
+    fleet.landed = ~active
+    return TeamView(grid=grid, episode=episode, step=step, cells=cells, budgets=budgets,
+                    active=active, action_mask=fleet.action_mask(), x_a=x_a,
+                    variance=variance, x_b=x_b, observed_cells=observed_cells)
+
+
+def view_from_env(env, episode: int = 0) -> TeamView:
+    """The TeamView of a SmogParallelEnv's current slot (the env keeps no episode counter:
+    pass the episode number the policy's randomness should be keyed on)."""
+    asm = env.assimilation
+    if asm.result is None:
+        raise RuntimeError('view_from_env before env.reset()')
+    fleet = env.fleet
+    return view_from_state(env.grid, episode, env.step_count, fleet.cells, fleet.budgets,
+                           fleet.active, asm.x_a, asm.result.variance, x_b=env.x_b,
+                           observed_cells=asm.observed_cells, speed=fleet.speed, hover=fleet.hover)
+
+
+class Policy:
+    """Maps a TeamView to the team's joint action (N,) int64; see the module docstring."""
+
+    name = 'policy'
+
+    def joint_actions(self, view: TeamView) -> np.ndarray:
+        raise NotImplementedError
+
+    def action(self, view: TeamView, drone: int) -> int:
+        """One drone's entry of the joint action (what a per-drone node publishes)."""
+        return int(self.joint_actions(view)[drone])
+
+    def _rng(self, view: TeamView) -> np.random.Generator:
+        return np.random.default_rng([self.seed, view.episode, view.step])
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f'seed must be an integer >= 0, got {seed!r}')
+    return int(seed)
+
+
+# --------------------------------------------------------------------------------- random
+class RandomNavigation(Policy):
+    """Paper V.A: each drone picks uniformly among its legal moves, no two on the same cell.
+
+    Drones choose in drone order. Drone i draws from its legal moves minus the cells picked by
+    drones 0..i-1 this slot and minus its teammates' current cells; if that leaves nothing it
+    drops the current-cell exclusion (those drones are leaving, or landed where they are).
+    Only if every legal move is already a teammate's pick does it share one: landing is not a
+    legal action while a move is (the env would count it as illegal), and in practice this
+    needs an almost spent budget in a corner. A drone lands when only land is legal.
+    """
+
+    name = 'random'
+
+    def __init__(self, seed: int = 0):
+        self.seed = _check_seed(seed)
+
+    def joint_actions(self, view: TeamView) -> np.ndarray:
+        n, N = view.grid.n, view.n_drones
+        rng = self._rng(view)
+        out = np.full(N, n, dtype=np.int64)
+        picked = np.zeros(n, dtype=bool)
+        for i in range(N):
+            moves = view.action_mask[i, :n].copy()
+            if not moves.any():
+                continue
+            if (moves & ~picked).any():
+                moves &= ~picked
+            others = np.zeros(n, dtype=bool)
+            others[np.delete(view.cells, i)] = True
+            if (moves & ~others).any():
+                moves &= ~others
+            legal = np.flatnonzero(moves)
+            out[i] = legal[rng.integers(legal.size)]
+            picked[out[i]] = True
+        return out
+
+
+# ------------------------------------------------------------------------------ lawnmower
+class Lawnmower(Policy):
+    """Boustrophedon sweep, one contiguous strip of rows per drone (what practitioners fly).
+
+    The team's sweep is the grid's serpentine: row 0 west to east, row 1 east to west, ...
+    Its rows are split into N contiguous strips (numpy.array_split: the first strips get the
+    extra row); with more drones than rows the serpentine itself is cut into N runs. Drone i
+    sweeps strip i. The policy is stateless; from the drone's current cell:
+
+    - in its strip at sweep position p: the next cell of the strip's order, taken as a cycle
+      (after the last cell comes the first). The cycle means a drone that starts mid-strip
+      still covers the whole strip in one lap, and the sweep never runs out of moves; a drone
+      with budget left after a full lap repeats it (a simple baseline, not a clever one).
+      If that cell is unaffordable it skips ahead to the first affordable cell of the cycle
+      not yet passed in this lap;
+    - outside its strip (random start cells): the nearest cell of its strip (ties: earliest in
+      the sweep), which wastes the least budget on the transit, then the cycle from there;
+    - when no strip cell is affordable but a move is: the legal cell closest to the strip
+      (then cheapest, then lowest index), so the drone never lands while a move is legal
+      (landing then is not a legal action in the env's encoding);
+    - land when only land is legal.
+    Teammates are not consulted: strips are disjoint, so in-strip targets never collide.
+    `seed` is accepted for a uniform interface; the sweep uses no randomness.
+    """
+
+    name = 'lawnmower'
+
+    def __init__(self, seed: int = 0):
+        self.seed = _check_seed(seed)
+        self._cache: dict = {}
+
+    @staticmethod
+    def serpentine(grid: Grid) -> np.ndarray:
+        """(n,) cells of the grid in boustrophedon order, starting at the south-west cell."""
+        order = np.arange(grid.n).reshape(grid.shape).copy()
+        order[1::2] = order[1::2, ::-1]
+        return order.reshape(-1)
+
+    @classmethod
+    def strips(cls, grid: Grid, n_drones: int) -> list[np.ndarray]:
+        """The N strips, each (L_i,) cells in its sweep order; disjoint, together the grid."""
+        if n_drones > grid.n:
+            raise ValueError(f'{n_drones} drones cannot each get a strip of a {grid.n}-cell grid')
+        order = cls.serpentine(grid)
+        if n_drones <= grid.height:
+            rows = np.array_split(np.arange(grid.height), n_drones)
+            return [order[r[0] * grid.width:(r[-1] + 1) * grid.width] for r in rows]
+        return np.array_split(order, n_drones)
+
+    def _plan(self, grid, N):
+        key = (grid, N)
+        if key not in self._cache:
+            strips = self.strips(grid, N)
+            pos = []
+            for s in strips:
+                p = np.full(grid.n, -1, dtype=np.int64)
+                p[s] = np.arange(s.size)
+                pos.append(p)
+            self._cache[key] = (strips, pos)
+        return self._cache[key]
+
+    def joint_actions(self, view: TeamView) -> np.ndarray:
+        grid, n, N = view.grid, view.grid.n, view.n_drones
+        strips, pos = self._plan(grid, N)
+        out = np.full(N, n, dtype=np.int64)
+        for i in range(N):
+            legal = view.action_mask[i, :n]
+            if not legal.any():
+                continue
+            strip, here = strips[i], int(view.cells[i])
+            p = pos[i][here]
+            if p >= 0:
+                # The rest of this lap: p+1, ..., L-1, 0, ..., p-1.
+                ahead = strip[(p + 1 + np.arange(strip.size - 1)) % strip.size]
+            else:
+                d = grid.distances_from(here)[strip]
+                ahead = strip[np.argsort(d, kind='stable')]
+            ok = ahead[legal[ahead]]
+            if ok.size:
+                out[i] = ok[0]
+                continue
+            cand = np.flatnonzero(legal)
+            to_strip = grid.distances_from(strip).reshape(strip.size, n).min(axis=0)[cand]
+            cost = grid.distances_from(here)[cand]
+            out[i] = cand[np.lexsort((cand, cost, to_strip))[0]]
+        return out
+
+
+# ------------------------------------------------------------------------ greedy variance
+class GreedyVariance(Policy):
+    """Sequential greedy sensor placement on the BLUE posterior variance.
+
+    Each slot, drones in drone order pick the legal cell c that most reduces the total
+    posterior variance sum_i P_ii of the BLUE analysis, given every observation so far and
+    the picks of the drones before them this slot. For a Gaussian posterior P, a reading at c
+    with noise v0 removes sum_i P_ic^2 / (P_cc + v0). After each pick P gets the matching
+    rank-1 update, so the next drone sees it. The posterior does not depend on the readings,
+    only on where they were taken: the policy needs x_b (for sigma), not x_a.
+
+    Same model as smog_assimilator.blue: B = S C S with S = diag(BlueParams.sigma(x_b)),
+    C = exp(-delta d), observations of one cell merged (noise v0 / count), and in normalised
+    space the noise floored at the relative jitter (raised like blue.py when the Cholesky
+    fails), so a v0 = 0 reading is scored exactly as blue_analysis would assimilate it.
+    Distances flown do not enter the score (classical greedy); budgets only act through the
+    legal-action mask. Ties go to the lowest cell index.
+
+    Cost: the dense n x n posterior; per slot a k x k Cholesky of the k distinct observed
+    cells, O(n^2 k) to form P, then O(n^2) per drone. Memory O(n^2); grids over
+    GREEDY_MAX_N = 10 000 cells are refused.
+    """
+
+    name = 'greedy_variance'
+
+    def __init__(self, alpha: float, delta: float, v0: float = 0.0,
+                 sigma_floor: float = BlueParams.sigma_floor):
+        self.params = BlueParams(alpha=alpha, delta=delta, v0=v0, sigma_floor=sigma_floor)
+        self._corr: dict = {}
+
+    def _correlation(self, grid: Grid) -> np.ndarray:
+        if grid.n > GREEDY_MAX_N:
+            raise ValueError(f'GreedyVariance keeps the dense {grid.n} x {grid.n} posterior '
+                             f'covariance; grids over {GREEDY_MAX_N} cells are refused')
+        if grid not in self._corr:
+            c = correlation_matrix(grid.coords, self.params.delta)
+            c.setflags(write=False)
+            self._corr = {grid: c}
+        return self._corr[grid]
+
+    def _posterior(self, view: TeamView, extra_cells=()):
+        """(Pn, sigma, jitter): Pn = S^-1 P S^-1, the posterior in normalised space."""
+        if view.x_b is None:
+            raise ValueError('GreedyVariance needs the background x_b in the TeamView')
+        C = self._correlation(view.grid)
+        sigma = self.params.sigma(view.x_b)
+        cells = np.concatenate([view.observed_cells, np.asarray(extra_cells, np.int64)])
+        obs, counts = np.unique(cells, return_counts=True)
+        jit = self.params.jitter
+        if obs.size == 0:
+            return C.copy(), sigma, jit
+        base = self.params.v0 / (counts * sigma[obs] ** 2)
+        while True:
+            A = C[np.ix_(obs, obs)] + np.diag(np.maximum(base, jit))
+            try:
+                L = cholesky(A, lower=True, check_finite=False)
+                break
+            except LinAlgError:
+                if jit >= _MAX_JITTER:
+                    raise
+                jit = min(max(jit * 100.0, 1e-12), _MAX_JITTER)
+        W = solve_triangular(L, C[obs], lower=True, check_finite=False)
+        return C - W.T @ W, sigma, jit
+
+    def _noise(self, sigma, jit):
+        # Normalised noise of one new reading per cell, floored as blue.py floors it.
+        return np.maximum(self.params.v0 / sigma ** 2, jit)
+
+    @staticmethod
+    def _reductions(Pn, s2, noise):
+        # sum_i P_ic^2 / (P_cc + v0) with P = S Pn S: the sigma_c^2 cancels.
+        return (s2 @ (Pn * Pn)) / (np.clip(np.diag(Pn), 0.0, None) + noise)
+
+    def variance_reductions(self, view: TeamView, extra_cells=()) -> np.ndarray:
+        """(n,) drop of the total posterior variance (units of x_b squared) from one more
+        reading at each cell, given view.observed_cells plus extra_cells."""
+        Pn, sigma, jit = self._posterior(view, extra_cells)
+        return self._reductions(Pn, sigma ** 2, self._noise(sigma, jit))
+
+    def joint_actions(self, view: TeamView) -> np.ndarray:
+        n, N = view.grid.n, view.n_drones
+        out = np.full(N, n, dtype=np.int64)
+        movers = [i for i in range(N) if view.action_mask[i, :n].any()]
+        if not movers:
+            return out
+        Pn, sigma, jit = self._posterior(view)
+        s2, noise = sigma ** 2, self._noise(sigma, jit)
+        for i in movers:
+            gain = self._reductions(Pn, s2, noise)
+            c = int(np.argmax(np.where(view.action_mask[i, :n], gain, -np.inf)))
+            out[i] = c
+            col = Pn[:, c].copy()
+            Pn -= np.outer(col, col) / (max(col[c], 0.0) + noise[c])
+        return out
+
+
+# -------------------------------------------------------------------------------- learned
+class LearnedPolicy(Policy):
+    """The trained independent C51 learners (smog_planner.c51.BatchedC51), one per drone.
+
+    Observations are encoded exactly as the env encodes them (observation.encode_state with
+    positions = cell centres); epsilon = 0 is the greedy evaluation policy.
+    """
+
+    name = 'greedy'
+
+    def __init__(self, learner, epsilon: float = 0.0, seed: int = 0):
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f'epsilon must be in [0, 1], got {epsilon!r}')
+        self.learner = learner
+        self.epsilon = float(epsilon)
+        self.seed = _check_seed(seed)
+
+    def observations(self, view: TeamView) -> np.ndarray:
+        """(N, obs_dim) float32, the same vectors the env hands its agents."""
+        state = encode_state(view.grid, view.x_a, view.grid.centre(view.cells), view.budgets)
+        return encode_observations(state, view.n_drones)
+
+    def joint_actions(self, view: TeamView) -> np.ndarray:
+        lr = self.learner
+        if lr.n_agents != view.n_drones or lr.n_actions != view.grid.n + 1:
+            raise ValueError(f'learner is for {lr.n_agents} drones and {lr.n_actions} actions; '
+                             f'the view has {view.n_drones} drones and {view.grid.n + 1} actions')
+        return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon,
+                                 self._rng(view)), dtype=np.int64)
+
+
+# ------------------------------------------------------------------------------- factory
+def make_policy(name: str, **kwargs) -> Policy:
+    """A policy by the name the ROS policy node's `mode` parameter uses.
+
+    'random' (seed), 'lawnmower' (seed), 'greedy_variance' (alpha, delta, v0, sigma_floor),
+    'greedy' (checkpoint: path of a BatchedC51 checkpoint; device='cpu', epsilon, seed).
+    """
+    if name == 'random':
+        return RandomNavigation(**kwargs)
+    if name == 'lawnmower':
+        return Lawnmower(**kwargs)
+    if name == 'greedy_variance':
+        return GreedyVariance(**kwargs)
+    if name == 'greedy':
+        kw = dict(kwargs)
+        path = kw.pop('checkpoint', None)
+        if not path:
+            raise ValueError("policy 'greedy' (learned C51) needs checkpoint=<path>")
+        device = kw.pop('device', 'cpu')
+        from .c51 import BatchedC51  # torch only when a learned policy is asked for
+        return LearnedPolicy(BatchedC51.load(path, device), **kw)
+    raise ValueError(f'unknown policy {name!r}; choose one of {POLICY_NAMES}')
+
+
+def run_episode(env, policy: Policy, seed: int, episode: int | None = None,
+                options: dict | None = None) -> dict:
+    """Play one SmogParallelEnv episode with the policy's joint actions.
+
+    seed: env.reset seed (start cells). episode: the view's episode number (what keys the
+    policy's randomness; default: seed). Returns the episode's metrics: final MAE of x_a and
+    of x_b (ppm), distance flown (m, team total and per drone), steps (slots after step 0),
+    team_return (sum of the team rewards R_t, t >= 1) and illegal_actions (should be 0).
+    """
+    env.reset(seed=seed, options=options)
+    episode = seed if episode is None else episode
+    team_return = 0.0
+    infos = None
+    while env.agents:
+        acts = policy.joint_actions(view_from_env(env, episode))
+        _, _, _, _, infos = env.step({a: int(acts[i]) for i, a in enumerate(env.possible_agents)
+                                      if a in env.agents})
+        team_return += next(iter(infos.values()))['team_reward']
+    res = env.assimilation.result
+    return {'mae_analysis': res.mae_analysis,
+            'mae_background': env.assimilation.mae_background,
+            'distance_flown': float(env.distance.sum()),
+            'distance_per_drone': env.distance.tolist(),
+            'steps': int(env.step_count),
+            'team_return': float(team_return),
+            'illegal_actions': int(env.illegal.sum())}
