@@ -3,12 +3,13 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup test lock clean
+.PHONY: help setup test lock clean bench-blue bench-train bench-ros
 
 help:
 	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make test   - set up if needed, then run every test"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
+	@echo "make bench-blue / bench-train / bench-ros - benchmarks (QUICK=1 for the CI-sized run)"
 
 setup:
 	@bash tools/setup.sh
@@ -21,3 +22,15 @@ lock:
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log
+
+# Benchmarks print tables with their reference measured in the same run; QUICK=1 shrinks them.
+BENCH_FLAGS := $(if $(QUICK),--quick,)
+
+bench-blue: setup
+	@$(ENV) nice python smog_assimilator/benchmarks/bench_blue.py $(BENCH_FLAGS)
+
+bench-train: setup
+	@$(ENV) nice python smog_planner/benchmarks/bench_train.py $(BENCH_FLAGS)
+
+bench-ros: setup
+	@$(ENV) nice python smog_planner/benchmarks/bench_ros.py $(BENCH_FLAGS)

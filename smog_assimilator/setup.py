@@ -20,5 +20,7 @@ setup(
     maintainer_email='smog-maintainers@example.org',
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': [
+        'assimilator = smog_assimilator.assimilator_node:main',
+    ]},
 )

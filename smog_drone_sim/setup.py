@@ -23,5 +23,6 @@ setup(
     license='Apache-2.0',
     entry_points={'console_scripts': [
         'scenario_stats = smog_drone_sim.scenario_stats:main',
+        'drone = smog_drone_sim.drone_node:main',
     ]},
 )

@@ -20,5 +20,8 @@ setup(
     maintainer_email='smog-maintainers@example.org',
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': [
+        'policy = smog_planner.policy_node:main',
+        'launch = smog_planner.launch_main:main',
+    ]},
 )

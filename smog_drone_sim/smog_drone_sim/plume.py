@@ -21,7 +21,7 @@ from .grid import Grid
 
 __all__ = [
     'Source', 'Wind', 'Stability', 'Scenario', 'plume_concentration', 'plume_scenario',
-    'fft07_surrogate', 'load_field', 'save_field', 'CSV_HEADER', 'PPM_PER_G_M3_PROPYLENE',
+    'fft07_surrogate', 'load_field', 'save_field', 'scenario_from', 'CSV_HEADER', 'PPM_PER_G_M3_PROPYLENE',
 ]
 
 # ppm(v) of propylene per g/m^3 at 25 degC, 1 atm: 1e6 * 0.024465 m^3/mol / 42.08 g/mol.
@@ -450,3 +450,8 @@ def save_field(path, scenario: Scenario) -> Path:
     else:
         raise ValueError(f'{path}: unknown field format {suffix!r} (use .csv or .npz)')
     return path
+
+
+def scenario_from(spec: str) -> Scenario:
+    """A node's `scenario` parameter: '' or 'fft07' for the default surrogate, else a field file."""
+    return fft07_surrogate() if spec in ('', 'fft07') else load_field(spec)

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-__all__ = ['Sensor']
+__all__ = ['Sensor', 'drone_sensor_seeds']
 
 
 class Sensor:
@@ -46,3 +46,9 @@ class Sensor:
             # random numbers and cannot desynchronise anything sharing the seed.
             y = np.maximum(y + self.noise_std * self._rng.standard_normal(y.shape), 0.0)
         return float(y) if np.ndim(y) == 0 else np.array(y)
+
+
+def drone_sensor_seeds(seed: int, n_drones: int) -> list:
+    """One independent noise stream per drone of a mission: drone i of the in-process env
+    and the node flying drone i draw the same numbers."""
+    return np.random.SeedSequence([seed, 0x5E05]).spawn(n_drones)

@@ -61,12 +61,8 @@ TARGET_RATIO = 2.0
 # ============================================================================ env hook
 def env_steps_per_second(step_fn: Callable[[], object], min_seconds: float = 2.0,
                          warmup_steps: int = 10) -> float:
-    """Hook for the environment benchmark (to be wired by the lead once the env exists).
-
-    step_fn: performs ONE joint environment step (policy act + env.step + replay add, or
-    whatever is to be measured) and resets the env itself when an episode ends.
-    Returns steps per second over at least `min_seconds` of wall time.
-    """
+    """Steps per second of step_fn (ONE joint env step; it resets the env itself when an
+    episode ends) over at least `min_seconds` of wall time."""
     for _ in range(warmup_steps):
         step_fn()
     n, t0 = 0, time.perf_counter()
@@ -239,7 +235,8 @@ def run(args) -> List[dict]:
 
 
 def print_table(rows, args):
-    print(f"C51 training updates/s  (N={args.n_agents} agents, batch={args.batch}, "
+    label = "quick (CI-sized, noisy) " if args.quick else ""
+    print(f"C51 training updates/s, {label}(N={args.n_agents} agents, batch={args.batch}, "
           f"obs_dim={args.obs_dim}, actions={args.n_actions}, atoms=51, hidden=(128, 64), "
           f"device={args.device})")
     print(f"torch {torch.__version__}, {platform.processor() or platform.machine()}, "
@@ -288,6 +285,23 @@ def parse_args(argv=None):
     return args
 
 
+def env_random_stepper(seed: int = 0):
+    """One joint step of the default SmogParallelEnv with random legal actions (the env alone:
+    BLUE, counterfactuals and rewards included, no learner)."""
+    from smog_planner.env import SmogParallelEnv
+    env = SmogParallelEnv()
+    rng = np.random.default_rng(seed)
+    state = {'obs': env.reset(seed=seed)[0]}
+
+    def step():
+        if not env.agents:
+            state['obs'] = env.reset()[0]
+        acts = {a: int(rng.choice(np.flatnonzero(state['obs'][a]['action_mask'])))
+                for a in env.agents}
+        state['obs'] = env.step(acts)[0]
+    return step
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -296,6 +310,9 @@ def main(argv=None) -> int:
         pass
     rows = run(args)
     ok = print_table(rows, args)
+    rate = env_steps_per_second(env_random_stepper(), min_seconds=0.5 if args.quick else 3.0)
+    print(f"env alone: SmogParallelEnv() default mission, random legal actions: "
+          f"{rate:.0f} joint steps/s")
     return 0 if ok or not args.check else 1
 
 

@@ -13,69 +13,19 @@ drone has landed. There is no truncation: every move costs at least one cell spa
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from smog_assimilator.assimilation import Assimilation, AssimilationConfig
-from smog_drone_sim.background import DEFAULT_DELTA, BackgroundParams, make_background
+from smog_assimilator.assimilation import Assimilation
+from smog_assimilator.mission import (MissionConfig, drone_ids, mission_background,
+                                      random_start_cells)
 from smog_drone_sim.kinematics import LAND, Fleet
 from smog_drone_sim.plume import Scenario, fft07_surrogate
-from smog_drone_sim.sensor import Sensor
+from smog_drone_sim.sensor import Sensor, drone_sensor_seeds
 
 from .observation import encode_observations, encode_state, obs_dim
-
-
-@dataclass(frozen=True)
-class MissionConfig:
-    """Everything that defines a mission; the defaults are the paper's (Table I, V.C).
-
-    budgets: B_max per drone (m), a scalar for all. alpha/delta/bias/K: how the background
-    was made, and what BLUE assumes of it. scheme: credit assignment (see Assimilation).
-    seed: the background's seed (one simulated map per mission, as in the paper).
-    """
-
-    n_drones: int = 3
-    budgets: float | tuple = 2000.0
-    alpha: float = 0.3
-    delta: float = DEFAULT_DELTA
-    bias: str = 'over'
-    K: int = 1
-    v0: float = 0.0
-    scheme: str = 'difference'
-    speed: float = 5.0
-    hover: float = 5.0
-    sensor_noise: float = 0.0
-    seed: int = 0
-
-    def budget_array(self) -> np.ndarray:
-        b = np.broadcast_to(np.asarray(self.budgets, dtype=np.float64), (self.n_drones,))
-        return b.copy()
-
-    def background_params(self) -> BackgroundParams:
-        return BackgroundParams(alpha=self.alpha, delta=self.delta, bias=self.bias, K=self.K)
-
-    def assimilation_config(self) -> AssimilationConfig:
-        return AssimilationConfig(alpha=self.alpha, delta=self.delta, v0=self.v0,
-                                  bias=self.bias, scheme=self.scheme)
-
-
-def drone_ids(n_drones: int) -> list[str]:
-    return [f'drone_{i}' for i in range(n_drones)]
-
-
-def mission_background(scenario: Scenario, config: MissionConfig) -> np.ndarray:
-    """x_b of a mission: the scenario's truth perturbed as config says (deterministic)."""
-    return make_background(scenario.truth, scenario.grid, config.background_params(),
-                           seed=config.seed)
-
-
-def drone_sensor_seeds(seed: int, n_drones: int):
-    """One independent noise stream per drone, the same in the env and in each drone node."""
-    return np.random.SeedSequence([seed, 0x5E05]).spawn(n_drones)
 
 
 class SmogParallelEnv(ParallelEnv):
@@ -135,7 +85,7 @@ class SmogParallelEnv(ParallelEnv):
         elif self.fixed_start is not None:
             start = self.fixed_start
         else:
-            start = self._np_random.choice(self.grid.n, self.config.n_drones, replace=False)
+            start = random_start_cells(self._np_random, self.grid.n, self.config.n_drones)
         self.fleet.reset(start)
         seeds = drone_sensor_seeds(self.config.seed, self.config.n_drones)
         self.sensors = [Sensor(self.scenario.truth, self.config.sensor_noise, s) for s in seeds]

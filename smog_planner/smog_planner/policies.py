@@ -17,7 +17,6 @@ Policies (DESIGN.md "Baselines a user would pick instead"):
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

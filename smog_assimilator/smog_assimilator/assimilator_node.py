@@ -1,0 +1,167 @@
+"""assimilator: the central node of the slot protocol (thin node over coordinator.Coordinator).
+
+Publishes /smog/episode_start, /smog/global_state, /smog/rewards, the analysis, variance and
+background maps and /diagnostics; subscribes /<drone>/observation and /<drone>/status.
+Exits 0 after `episodes` episodes (0 = run until stopped).
+"""
+import json
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from smog_drone_sim import qos
+from smog_drone_sim.convert import diagnostics_msg, map_msg, points
+from smog_drone_sim.plume import scenario_from
+from smog_drone_sim.spin import run
+from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation, PollutionMap,
+                           RewardSplit)
+
+from .assimilation import Assimilation
+from .coordinator import Coordinator, ObservationIn
+from .mission import MissionConfig, drone_ids, mission_background
+
+
+class AssimilatorNode(Node):
+    def __init__(self):
+        super().__init__('assimilator')
+        d = MissionConfig()
+        p = {name: self.declare_parameter(name, default).value for name, default in [
+            ('n_drones', d.n_drones), ('budgets', [float(d.budgets)]), ('episodes', 1),
+            ('seed', d.seed), ('start_cells', [-1]), ('scenario', ''), ('background', ''),
+            ('alpha', d.alpha), ('delta', d.delta), ('bias', d.bias), ('K', d.K),
+            ('v0', d.v0), ('scheme', d.scheme), ('silence_s', 10.0), ('altitude_m', 2.0),
+            ('diagnostics_period_s', 1.0), ('linger_s', 1.0), ('summary_path', '')]}
+        budgets = tuple(p['budgets']) if len(p['budgets']) > 1 else p['budgets'][0]
+        self.config = MissionConfig(n_drones=p['n_drones'], budgets=budgets, alpha=p['alpha'],
+                                    delta=p['delta'], bias=p['bias'], K=p['K'], v0=p['v0'],
+                                    scheme=p['scheme'], seed=p['seed'])
+        self.scenario = scenario_from(p['scenario'])
+        self.grid = self.scenario.grid
+        # A real mission's background is a dispersion-model run (a field file); without one
+        # it is made from the scenario's truth exactly as the in-process env makes it.
+        x_b = (mission_background(self.scenario, self.config) if not p['background']
+               else scenario_from(p['background']).truth)
+        truth = self.scenario.truth if self.config.assimilation_config().ground_truth else None
+        self.ids = drone_ids(self.config.n_drones)
+        assimilation = Assimilation(x_b, self.grid.coords, self.config.n_drones,
+                                    self.config.assimilation_config(), truth=truth)
+        start = None if list(p['start_cells']) == [-1] else list(p['start_cells'])
+        self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
+                                start_cells=start, seed=p['seed'], silence_s=p['silence_s'])
+        self.episodes, self.altitude, self.linger = p['episodes'], p['altitude_m'], p['linger_s']
+        self.summary_path = p['summary_path']
+        self.summaries = []
+
+        self.start_pub = self.create_publisher(EpisodeStart, qos.EPISODE_START, qos.LATEST)
+        self.state_pub = self.create_publisher(GlobalState, qos.GLOBAL_STATE, qos.LATEST)
+        self.reward_pub = self.create_publisher(RewardSplit, qos.REWARDS, qos.EVENTS)
+        self.analysis_pub = self.create_publisher(PollutionMap, qos.ANALYSIS, qos.LATEST)
+        self.variance_pub = self.create_publisher(PollutionMap, qos.VARIANCE, qos.LATEST)
+        self.background_pub = self.create_publisher(PollutionMap, qos.BACKGROUND, qos.LATEST)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
+        for drone in self.ids:
+            self.create_subscription(Observation, f'/{drone}/{qos.OBSERVATION}',
+                                     self.on_observation, qos.EVENTS)
+            self.create_subscription(DroneStatus, f'/{drone}/{qos.DRONE_STATUS}',
+                                     self.on_status, qos.STATUS)
+        self.background_pub.publish(map_msg(self.grid, x_b, self._stamp(), z=self.altitude))
+        self.create_timer(0.05, self.check_silence)
+        self.create_timer(p['diagnostics_period_s'], self.publish_diagnostics)
+        self.finished = False
+        self.begin()
+
+    # -------------------------------------------------------------------- protocol
+    def _stamp(self):
+        return self.get_clock().now().to_msg()
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def begin(self):
+        plan = self.core.begin_episode(self._now())
+        m = EpisodeStart(episode=plan.episode, drone_ids=list(plan.drone_ids),
+                         start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist())
+        m.header.stamp, m.header.frame_id = self._stamp(), 'map'
+        self.start_pub.publish(m)
+        self.get_logger().info(f'episode {plan.episode}: start cells {plan.start_cells.tolist()}')
+
+    def on_status(self, msg: DroneStatus):
+        self.core.heard(msg.drone_id, self._now())
+
+    def on_observation(self, msg: Observation):
+        if self.finished:
+            return
+        v = self.core.offer(ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell,
+                                          msg.ppm, msg.budget_remaining, msg.landed),
+                            self._now())
+        if not v.accepted:
+            log = self.get_logger().debug if v.kind == 'duplicate' else self.get_logger().warn
+            log(f'observation refused ({v.kind}): {v.reason}')
+        elif self.core.ready():
+            self.close_slot()
+
+    def check_silence(self):
+        if self.finished or self.core.ready():
+            return
+        silent = self.core.silent(self._now())
+        if silent:
+            self.get_logger().error(f'episode {self.core.episode} step {self.core.step}: '
+                                    f'no word from {silent} for {self.core.silence_s} s: '
+                                    'marked lost, the slot goes on without them')
+            self.close_slot()
+
+    def close_slot(self):
+        out = self.core.close_slot(self._now())
+        r = out.result
+        stamp = self._stamp()
+        if out.step > 0:
+            m = RewardSplit(episode=out.episode, step=out.step, scheme=self.config.scheme,
+                            team_reward=float(r.team_reward), drone_ids=list(self.ids),
+                            rewards=r.rewards.tolist())
+            m.header.stamp, m.header.frame_id = stamp, 'map'
+            self.reward_pub.publish(m)
+        analysis = map_msg(self.grid, r.x_a, stamp, z=self.altitude)
+        variance = map_msg(self.grid, r.variance, stamp, 'variance', 'ppm^2', z=self.altitude)
+        s = GlobalState(episode=out.episode, step=out.step, drone_ids=list(self.ids),
+                        positions=points(self.grid.centre(out.cells), self.altitude),
+                        budgets=out.budgets.tolist(), active=out.active.tolist(),
+                        analysis=analysis, variance=variance, done=out.done)
+        s.header.stamp, s.header.frame_id = stamp, 'map'
+        self.state_pub.publish(s)
+        self.analysis_pub.publish(analysis)
+        self.variance_pub.publish(variance)
+        if out.done:
+            self.end_episode(out)
+
+    def end_episode(self, out):
+        lost = [d for d, gone in zip(self.ids, self.core.lost) if gone]
+        summary = {'episode': out.episode, 'steps': out.step, 'scheme': self.config.scheme,
+                   'bias': self.config.bias, 'alpha': self.config.alpha,
+                   'delta': self.config.delta, 'lost': lost,
+                   'mean_analysis_ppm': float(np.mean(out.result.x_a)),
+                   'mean_variance_ppm2': float(np.mean(out.result.variance))}
+        self.summaries.append(summary)
+        self.get_logger().info(f'episode {out.episode} done: {json.dumps(summary)}')
+        if self.summary_path:
+            with open(self.summary_path, 'w') as f:
+                json.dump(self.summaries, f, indent=1)
+        if self.episodes and out.episode + 1 >= self.episodes:
+            self.finished = True
+            self.get_logger().info(f'{self.episodes} episode(s) done; exiting in {self.linger} s')
+            self.create_timer(max(self.linger, 1e-3), lambda: rclpy.try_shutdown())
+        else:
+            self.begin()
+
+    def publish_diagnostics(self):
+        c = dict(self.core.counters, episode=self.core.episode, step=self.core.step,
+                 lost=int(self.core.lost.sum()))
+        self.diag_pub.publish(diagnostics_msg('assimilator', c, self._stamp()))
+
+
+def main(args=None):
+    run(AssimilatorNode, args)
+
+
+if __name__ == '__main__':
+    main()

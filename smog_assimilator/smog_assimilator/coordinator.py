@@ -1,0 +1,202 @@
+"""The assimilator's side of the slot protocol (DESIGN.md), without ROS.
+
+Keeps the episode/step clock, takes observations keyed by (episode, step, drone) -- duplicates
+are idempotent, stale/future/unknown/invalid ones are refused with a reason and counted --,
+marks silent drones lost, and closes each slot through Assimilation (BLUE, reward, split).
+The assimilator node adds only parameters, messages and timers.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from smog_drone_sim.grid import Grid
+
+from .assimilation import Assimilation, SlotResult
+from .mission import random_start_cells
+
+
+@dataclass(frozen=True)
+class ObservationIn:
+    """The fields of an Observation message the coordinator uses."""
+
+    drone_id: str
+    episode: int
+    step: int
+    cell: int
+    ppm: float
+    budget_remaining: float
+    landed: bool
+
+
+@dataclass(frozen=True)
+class Verdict:
+    kind: str  # 'accepted', 'duplicate', 'stale', 'future', 'unknown', 'invalid'
+    reason: str = ''
+
+    @property
+    def accepted(self) -> bool:
+        return self.kind == 'accepted'
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    episode: int
+    drone_ids: tuple
+    start_cells: np.ndarray
+    budgets: np.ndarray
+
+
+@dataclass(frozen=True)
+class SlotOutcome:
+    """A closed slot: what the global state and the reward split report."""
+
+    episode: int
+    step: int
+    result: SlotResult
+    cells: np.ndarray
+    budgets: np.ndarray
+    active: np.ndarray
+    lost_now: tuple
+    done: bool
+
+
+class Coordinator:
+    """One assimilation run over episodes of a fixed fleet.
+
+    start_cells: fixed start cells for every episode, or None for random distinct cells drawn
+    from `seed` (the same stream as SmogParallelEnv.reset(seed) then plain resets).
+    silence_s: a drone expected in the current slot that has not been heard of (observation
+    or status) for this long is marked lost; the slot then closes without it.
+    """
+
+    def __init__(self, grid: Grid, assimilation: Assimilation, drone_ids, budgets,
+                 start_cells=None, seed: int = 0, silence_s: float = 10.0):
+        self.grid = grid
+        self.assimilation = assimilation
+        self.drone_ids = tuple(drone_ids)
+        if len(set(self.drone_ids)) != len(self.drone_ids) or not self.drone_ids:
+            raise ValueError(f'drone ids must be distinct and non-empty: {self.drone_ids}')
+        if len(self.drone_ids) != assimilation.n_drones:
+            raise ValueError(f'{len(self.drone_ids)} drone ids for an assimilation of '
+                             f'{assimilation.n_drones} drones')
+        N = len(self.drone_ids)
+        self.b_max = np.broadcast_to(np.asarray(budgets, dtype=np.float64), (N,)).copy()
+        self.fixed_start = None if start_cells is None else np.asarray(start_cells, np.int64)
+        if self.fixed_start is not None and (self.fixed_start.shape != (N,) or np.any(
+                (self.fixed_start < 0) | (self.fixed_start >= grid.n))):
+            raise ValueError(f'start_cells must be {N} cells in [0, {grid.n})')
+        if not (math.isfinite(silence_s) and silence_s > 0):
+            raise ValueError(f'silence_s must be > 0, got {silence_s!r}')
+        self.silence_s = silence_s
+        self._rng = np.random.default_rng(seed)
+        self._index = {d: i for i, d in enumerate(self.drone_ids)}
+        self.counters = Counter()
+        self.episode = -1
+        self.step = -1
+        self.lost = np.zeros(N, dtype=bool)
+        self.active = np.zeros(N, dtype=bool)
+        self._heard = np.full(N, -math.inf)
+
+    # ------------------------------------------------------------------ episodes
+    def begin_episode(self, now: float) -> EpisodePlan:
+        N = len(self.drone_ids)
+        start = (self.fixed_start if self.fixed_start is not None
+                 else random_start_cells(self._rng, self.grid.n, N))
+        self.episode += 1
+        self.step = 0
+        self.assimilation.reset()
+        self.cells = start.copy()
+        self.budgets = self.b_max.copy()
+        self.active = np.ones(N, dtype=bool)
+        self.lost = np.zeros(N, dtype=bool)
+        self._received: dict[int, ObservationIn] = {}
+        self._heard = np.full(N, now)  # starts the silence clock for everyone
+        return EpisodePlan(self.episode, self.drone_ids, start.copy(), self.b_max.copy())
+
+    @property
+    def expected(self) -> np.ndarray:
+        """Drones whose observation of the current step is awaited."""
+        return self.active & ~self.lost
+
+    # -------------------------------------------------------------- observations
+    def heard(self, drone_id: str, now: float) -> None:
+        """Any sign of life (a status message) resets that drone's silence clock."""
+        i = self._index.get(drone_id)
+        if i is not None:
+            self._heard[i] = max(self._heard[i], now)
+
+    def offer(self, obs: ObservationIn, now: float) -> Verdict:
+        v = self._judge(obs)
+        self.counters[v.kind] += 1
+        if v.accepted:
+            i = self._index[obs.drone_id]
+            self._received[i] = obs
+            self._heard[i] = max(self._heard[i], now)
+        return v
+
+    def _judge(self, o: ObservationIn) -> Verdict:
+        i = self._index.get(o.drone_id)
+        if i is None:
+            return Verdict('unknown', f'unknown drone {o.drone_id!r}')
+        key = f'{o.drone_id} (episode {o.episode}, step {o.step})'
+        if self.episode < 0:
+            return Verdict('future', f'{key}: no episode started')
+        if o.episode != self.episode:
+            return Verdict('stale' if o.episode < self.episode else 'future',
+                           f'{key}: current episode is {self.episode}')
+        if o.step != self.step:
+            return Verdict('stale' if o.step < self.step else 'future',
+                           f'{key}: current step is {self.step}')
+        if self.lost[i]:
+            return Verdict('stale', f'{key}: drone was marked lost')
+        if i in self._received:
+            same = self._received[i] == o or (self._received[i].landed and o.landed)
+            return Verdict('duplicate' if same else 'invalid',
+                           f'{key}: already received' + ('' if same else ' a different reading'))
+        if not self.active[i]:
+            return Verdict('invalid', f'{key}: drone has landed')
+        if not 0 <= o.cell < self.grid.n:
+            return Verdict('invalid', f'{key}: cell {o.cell} outside the {self.grid.n}-cell grid')
+        if not o.landed and not (math.isfinite(o.ppm) and o.ppm >= 0):
+            return Verdict('invalid', f'{key}: reading {o.ppm!r} ppm is not a concentration')
+        if not (math.isfinite(o.budget_remaining) and o.budget_remaining >= 0):
+            return Verdict('invalid', f'{key}: budget {o.budget_remaining!r} m')
+        return Verdict('accepted')
+
+    def ready(self) -> bool:
+        """Every awaited drone has reported for the current step."""
+        return self.episode >= 0 and all(i in self._received
+                                          for i in np.flatnonzero(self.expected))
+
+    def silent(self, now: float) -> list:
+        """Awaited drones silent for longer than silence_s (to be marked lost)."""
+        return [self.drone_ids[i] for i in np.flatnonzero(self.expected)
+                if i not in self._received and now - self._heard[i] > self.silence_s]
+
+    # --------------------------------------------------------------------- slots
+    def close_slot(self, now: float) -> SlotOutcome:
+        """Assimilate the current step; awaited drones that did not report are marked lost."""
+        N = len(self.drone_ids)
+        missing = [i for i in np.flatnonzero(self.expected) if i not in self._received]
+        self.lost[missing] = True
+        self.active[missing] = False
+        sensed = np.zeros(N, dtype=bool)
+        ppm = np.full(N, np.nan)
+        for i, o in self._received.items():
+            self.cells[i], self.budgets[i] = o.cell, o.budget_remaining
+            if o.landed:
+                self.active[i] = False
+            else:
+                sensed[i], ppm[i] = True, o.ppm
+        result = self.assimilation.assimilate(self.step, self.cells, ppm, sensed)
+        outcome = SlotOutcome(self.episode, self.step, result, self.cells.copy(),
+                              self.budgets.copy(), self.active.copy(),
+                              tuple(self.drone_ids[i] for i in missing), not self.active.any())
+        self.step += 1
+        self._received = {}
+        self._heard = np.maximum(self._heard, now)  # a new slot: flight time starts now
+        return outcome

@@ -1,0 +1,75 @@
+"""smog_msgs <-> numpy, vectorised (no per-element Python loops over map cells).
+
+Imported by every node; the science modules never see a message.
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from geometry_msgs.msg import Point
+from smog_msgs.msg import PollutionMap
+
+from .grid import Grid
+
+FRAME_ID = 'map'
+
+
+def map_msg(grid: Grid, values, stamp, quantity='concentration', unit='ppm', z=0.0,
+            frame_id=FRAME_ID) -> PollutionMap:
+    """A PollutionMap of grid-ordered values (cell = row * width + col, row 0 south)."""
+    v = np.asarray(values, dtype=np.float32).reshape(-1)
+    if v.size != grid.n:
+        raise ValueError(f'{v.size} values for a {grid.width} x {grid.height} grid')
+    m = PollutionMap(width=grid.width, height=grid.height, resolution=float(grid.resolution),
+                     quantity=quantity, unit=unit)
+    m.header.stamp, m.header.frame_id = stamp, frame_id
+    m.origin.x, m.origin.y, m.origin.z = float(grid.origin[0]), float(grid.origin[1]), float(z)
+    m.data = array.array('f', v.tobytes())
+    return m
+
+
+def map_grid(msg: PollutionMap) -> Grid:
+    return Grid(int(msg.width), int(msg.height), float(msg.resolution),
+                (float(msg.origin.x), float(msg.origin.y)))
+
+
+def map_values(msg: PollutionMap) -> np.ndarray:
+    """(width * height,) float64 values of a map, with a clear error on a ragged message."""
+    v = np.frombuffer(msg.data, dtype=np.float32) if isinstance(msg.data, array.array) \
+        else np.asarray(msg.data, dtype=np.float32)
+    if v.size != msg.width * msg.height:
+        raise ValueError(f'map has {v.size} values for {msg.width} x {msg.height} cells')
+    return v.astype(np.float64)
+
+
+def points(xy, z=0.0) -> list:
+    """(N, 2) ENU metres -> geometry_msgs/Point list (N is the fleet size, not the map's)."""
+    return [Point(x=float(x), y=float(y), z=float(z)) for x, y in np.asarray(xy).reshape(-1, 2)]
+
+
+def xy(pts) -> np.ndarray:
+    return np.array([[p.x, p.y] for p in pts], dtype=np.float64).reshape(-1, 2)
+
+
+def diagnostics_msg(node_name: str, counters: dict, stamp, message='ok', level=0):
+    """A diagnostic_msgs/DiagnosticArray with one status carrying the node's counters."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status = [DiagnosticStatus(level=bytes([level]), name=node_name, message=message,
+                                   hardware_id=node_name,
+                                   values=[KeyValue(key=str(k), value=str(v))
+                                           for k, v in sorted(counters.items())])]
+    return arr
+
+
+def drone_id_from_namespace(namespace: str, given: str = '') -> str:
+    """The drone's id: the parameter if given, else the last namespace component."""
+    if given:
+        return given
+    name = namespace.rstrip('/').rsplit('/', 1)[-1]
+    if not name:
+        raise ValueError('no drone_id parameter and no namespace to take it from '
+                         '(run in /drone_<i> or set drone_id)')
+    return name

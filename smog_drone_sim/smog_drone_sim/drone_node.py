@@ -1,0 +1,126 @@
+"""drone: one simulated drone on the slot protocol (thin node over simdrone.SimDrone).
+
+Subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation after flying
+(real time x time_scale; 0 = as fast as possible) and <ns>/status as a heartbeat.
+"""
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+
+from . import qos
+from .convert import diagnostics_msg, drone_id_from_namespace
+from .kinematics import flight_position
+from .plume import scenario_from
+from .simdrone import Reading, Rejection, SimDrone
+from .spin import run
+
+
+class DroneNode(Node):
+    def __init__(self):
+        super().__init__('drone')
+        p = {name: self.declare_parameter(name, default).value for name, default in [
+            ('drone_id', ''), ('scenario', ''), ('speed', 5.0), ('hover_s', 5.0),
+            ('time_scale', 0.0), ('sensor_noise_std', 0.0), ('seed', 0),
+            ('altitude_m', 2.0), ('status_period_s', 0.5)]}
+        if p['time_scale'] < 0:
+            raise ValueError(f"time_scale must be >= 0, got {p['time_scale']}")
+        self.drone_id = drone_id_from_namespace(self.get_namespace(), p['drone_id'])
+        self.time_scale, self.altitude = p['time_scale'], p['altitude_m']
+        scenario = scenario_from(p['scenario'])
+        self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p['speed'],
+                             p['hover_s'], p['sensor_noise_std'], p['seed'])
+        self.counters = {'flown': 0, 'illegal': 0}
+        self.flight = None  # (start_xy, target_xy, t0) while in the air
+        self.pending = None
+        self.obs_pub = self.create_publisher(Observation, qos.OBSERVATION, qos.EVENTS)
+        self.status_pub = self.create_publisher(DroneStatus, qos.DRONE_STATUS, qos.STATUS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
+        self.create_subscription(EpisodeStart, qos.EPISODE_START, self.on_start, qos.LATEST)
+        self.create_subscription(Waypoint, qos.WAYPOINT, self.on_waypoint, qos.EVENTS)
+        self.create_timer(p['status_period_s'], self.publish_status)
+        self.get_logger().info(f'{self.drone_id} ready (time_scale {self.time_scale})')
+
+    def _count(self, rej: Rejection, what: str):
+        self.counters[rej.kind] = self.counters.get(rej.kind, 0) + 1
+        log = self.get_logger().debug if rej.kind == 'duplicate' else self.get_logger().warn
+        log(f'{what} refused ({rej.kind}): {rej.reason}')
+
+    def on_start(self, msg: EpisodeStart):
+        out = self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets)
+        if isinstance(out, Rejection):
+            self._count(out, f'episode start {msg.episode}')
+            return
+        self.flight = None
+        self.publish_reading(out)
+
+    def on_waypoint(self, msg: Waypoint):
+        if msg.drone_id != self.drone_id:
+            self._count(Rejection('invalid', f'waypoint for {msg.drone_id!r}'), 'waypoint')
+            return
+        if self.flight is not None:
+            self._count(Rejection('future', 'still flying the previous waypoint'), 'waypoint')
+            return
+        start = (self.core.last.x, self.core.last.y) if self.core.last else None
+        out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
+        if isinstance(out, Rejection):
+            self._count(out, f'waypoint (episode {msg.episode}, step {msg.step})')
+            return
+        if out.illegal:
+            self.counters['illegal'] += 1
+            self.get_logger().warn(f'step {msg.step}: cell {msg.cell} is not a legal move: landing')
+        self.counters['flown'] += 1
+        delay = out.flight_s * self.time_scale
+        if delay <= 0:
+            self.publish_reading(out)
+            return
+        self.flight = (start, (out.x, out.y), self.get_clock().now().nanoseconds * 1e-9)
+        self.pending = out
+        self.landing_timer = self.create_timer(delay, self.on_arrival)
+
+    def on_arrival(self):
+        self.destroy_timer(self.landing_timer)
+        self.flight = None
+        self.publish_reading(self.pending)
+
+    def publish_reading(self, r: Reading):
+        m = Observation(drone_id=self.drone_id, episode=r.episode, step=r.step, cell=r.cell,
+                        ppm=r.ppm, budget_remaining=r.budget_remaining, landed=r.landed)
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.header.frame_id = 'map'
+        m.position.x, m.position.y, m.position.z = r.x, r.y, self.altitude
+        self.obs_pub.publish(m)
+
+    def publish_status(self):
+        now = self.get_clock().now()
+        m = DroneStatus(drone_id=self.drone_id, link_state=DroneStatus.LINK_OK,
+                        seconds_since_heartbeat=0.0, flight_mode='SIM',
+                        battery_voltage=math.nan, battery_remaining=math.nan)
+        m.header.stamp, m.header.frame_id = now.to_msg(), 'map'
+        last = self.core.last
+        m.armed = bool(last is not None and not last.landed)
+        if self.flight is not None:
+            a, b, t0 = self.flight
+            elapsed = (now.nanoseconds * 1e-9 - t0) / self.time_scale
+            x, y = flight_position(a, b, self.core.speed, elapsed)
+        elif last is not None:
+            x, y = last.x, last.y
+        else:
+            x = y = math.nan
+        m.position.x, m.position.y, m.position.z = float(x), float(y), self.altitude
+        if last is not None and self.core.fleet is not None:
+            # A simulated drone's battery is its flight budget (paper eq. 3).
+            m.battery_remaining = float(last.budget_remaining / self.core.fleet.b_max[0]) \
+                if self.core.fleet.b_max[0] > 0 else 0.0
+        self.status_pub.publish(m)
+        self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}', self.counters,
+                                              now.to_msg()))
+
+
+def main(args=None):
+    run(DroneNode, args)
+
+
+if __name__ == '__main__':
+    main()

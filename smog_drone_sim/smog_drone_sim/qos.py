@@ -1,0 +1,29 @@
+"""QoS of the mission topics, in one place so that every publisher and subscriber match.
+
+Everything on the slot protocol is reliable and transient_local: a node that starts late, or
+whose discovery has not finished when a message goes out, still gets it (keys make the
+replays harmless). States and maps keep only the newest (depth 1); observations, waypoints
+and rewards keep a backlog (depth >= 10).
+"""
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+
+GLOBAL_STATE = '/smog/global_state'
+REWARDS = '/smog/rewards'
+EPISODE_START = '/smog/episode_start'
+ANALYSIS = '/smog/analysis'
+VARIANCE = '/smog/variance'
+BACKGROUND = '/smog/background'
+# Per drone, relative to its namespace /drone_<i>:
+WAYPOINT = 'waypoint'
+OBSERVATION = 'observation'
+DRONE_STATUS = 'status'

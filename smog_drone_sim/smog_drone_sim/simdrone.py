@@ -1,0 +1,98 @@
+"""One simulated drone's side of the slot protocol, without ROS: episode starts, keyed
+waypoints, the flight (Fleet of one: same budget rule as the env) and the reading.
+
+The drone node adds only timers and messages around this class.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Grid
+from .kinematics import LAND, Fleet
+from .sensor import Sensor, drone_sensor_seeds
+
+
+@dataclass(frozen=True)
+class Reading:
+    """What the drone reports at the end of a slot (an Observation message)."""
+
+    episode: int
+    step: int
+    cell: int
+    x: float
+    y: float
+    ppm: float            # NaN once landed: a landed drone senses nothing
+    budget_remaining: float
+    landed: bool
+    flight_s: float       # time in the air this slot (move + hover), before any time scaling
+    illegal: bool = False  # the waypoint was not a legal move (current cell, off the grid)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A waypoint the drone did not fly, and why (logged and counted by the node)."""
+
+    kind: str             # 'duplicate', 'stale', 'future', 'not_started', 'landed', 'invalid'
+    reason: str
+
+
+class SimDrone:
+    def __init__(self, drone_id: str, grid: Grid, truth, speed: float = 5.0, hover: float = 5.0,
+                 noise_std: float = 0.0, seed: int = 0):
+        self.drone_id = drone_id
+        self.grid = grid
+        self.truth = np.asarray(truth, dtype=np.float64)
+        self.speed, self.hover = speed, hover
+        self.noise_std, self.seed = noise_std, seed
+        self.fleet: Fleet | None = None
+        self.episode = -1
+        self.step = -1
+        self.last: Reading | None = None
+
+    def start(self, episode: int, drone_ids, start_cells, budgets) -> Reading | Rejection:
+        """Place the drone for an episode and sense at its start cell (step 0)."""
+        ids = list(drone_ids)
+        if self.drone_id not in ids:
+            return Rejection('invalid', f'{self.drone_id} is not in episode {episode}: {ids}')
+        if episode <= self.episode:
+            return Rejection('duplicate' if episode == self.episode else 'stale',
+                             f'episode {episode} already started (current {self.episode})')
+        i = ids.index(self.drone_id)
+        self.fleet = Fleet(self.grid, [budgets[i]], self.speed, self.hover)
+        self.fleet.reset([start_cells[i]])
+        self.sensor = Sensor(self.truth, self.noise_std, drone_sensor_seeds(self.seed, len(ids))[i])
+        self.episode, self.step = episode, 0
+        return self._report(moved=True, flight_s=0.0)
+
+    def fly(self, episode: int, step: int, cell: int, land: bool) -> Reading | Rejection:
+        """Fly waypoint (episode, step): move at speed V, hover, sense; or land."""
+        if self.fleet is None:
+            return Rejection('not_started', 'no episode started yet')
+        if episode != self.episode:
+            kind = 'stale' if episode < self.episode else 'future'
+            return Rejection(kind, f'waypoint for episode {episode}, flying episode {self.episode}')
+        if step == self.step:
+            return Rejection('duplicate', f'step {step} already flown')
+        if step != self.step + 1:
+            kind = 'stale' if step < self.step else 'future'
+            return Rejection(kind, f'waypoint for step {step}, next step is {self.step + 1}')
+        if self.fleet.landed[0]:
+            return Rejection('landed', f'landed at step {self.last.step}')
+        # An impossible move lands the drone, as the env treats illegal actions and the budget
+        # rule treats unaffordable ones: the slot protocol goes on, the mistake is reported.
+        illegal = not land and not (0 <= cell < self.grid.n and cell != self.fleet.cells[0])
+        res = self.fleet.step([LAND if land or illegal else int(cell)])
+        self.step = step
+        return self._report(moved=bool(res.moved[0]), flight_s=res.slot_duration,
+                            illegal=illegal)
+
+    def _report(self, moved: bool, flight_s: float, illegal: bool = False) -> Reading:
+        cell = int(self.fleet.cells[0])
+        x, y = self.grid.centre(cell)
+        ppm = float(self.sensor.read(cell)) if moved else float('nan')
+        self.last = Reading(self.episode, self.step, cell, float(x), float(y), ppm,
+                            float(self.fleet.budgets[0]), bool(self.fleet.landed[0]), flight_s,
+                            illegal)
+        return self.last

@@ -1,0 +1,27 @@
+"""The one way every smog node runs: Jazzy's shutdown idiom, and bad parameters as one line.
+
+    try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: destroy_node();
+    rclpy.try_shutdown()   (no `with rclpy.init()`: that is newer than Jazzy)
+"""
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+
+def run(node_class, args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_class()
+        except (ValueError, OSError) as e:  # bad parameters, unreadable files: say why, exit 1
+            print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
+            raise SystemExit(1)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

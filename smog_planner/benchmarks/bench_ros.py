@@ -1,0 +1,92 @@
+"""bench-ros: slots per second of the mission over ROS 2 (Fast DDS, loopback) against the
+in-process env on the same episodes, measured in one run.
+
+    python smog_planner/benchmarks/bench_ros.py [--episodes 5] [--n-drones 3] [--quick]
+
+The ROS side is the real mission (launch runner, one process per node, drones as fast as
+possible, random navigation); slots/s counts global states from the first to the last
+received by an observer node. The in-process side plays the same start cells and policy.
+"""
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from smog_msgs.msg import EpisodeStart, GlobalState
+
+from smog_planner.env import SmogParallelEnv
+from smog_planner.policies import RandomNavigation, run_episode
+
+
+def ros_run(n_drones, episodes, seed):
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    rclpy.init()
+    node = rclpy.create_node('bench_ros_observer')
+    states, starts = [], []
+    node.create_subscription(GlobalState, '/smog/global_state',
+                             lambda m: states.append((time.perf_counter(), m.episode, m.step)), qos)
+    node.create_subscription(EpisodeStart, '/smog/episode_start',
+                             lambda m: starts.append(list(m.start_cells)), qos)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    threading.Thread(target=ex.spin, daemon=True).start()
+    t0 = time.perf_counter()
+    runner = subprocess.run(
+        [sys.executable, '-m', 'smog_planner.launch_main', f'n_drones:={n_drones}',
+         'mode:=random', f'episodes:={episodes}', f'seed:={seed}'],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
+    wall = time.perf_counter() - t0
+    time.sleep(0.5)
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if runner.returncode != 0:
+        raise SystemExit(f'bench-ros: the mission failed ({runner.returncode}):\n{runner.stderr[-2000:]}')
+    slots = sum(1 for _, _, step in states if step >= 1)
+    elapsed = states[-1][0] - states[0][0]
+    return slots, elapsed, wall, starts
+
+
+def env_run(n_drones, seed, starts):
+    env = SmogParallelEnv(n_drones=n_drones, seed=seed)
+    policy = RandomNavigation(seed=seed)
+    steps = 0
+    t0 = time.perf_counter()
+    for e, cells in enumerate(starts):
+        steps += run_episode(env, policy, seed, episode=e, options={'start_cells': cells})['steps']
+    return steps, time.perf_counter() - t0
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--episodes', type=int, default=5)
+    ap.add_argument('--n-drones', type=int, default=3)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--quick', action='store_true', help='one episode (CI)')
+    a = ap.parse_args(argv)
+    episodes = 1 if a.quick else a.episodes
+    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    slots, elapsed, wall, starts = ros_run(a.n_drones, episodes, a.seed)
+    env_steps, env_s = env_run(a.n_drones, a.seed, starts)
+    ros_rate, env_rate = slots / elapsed, env_steps / env_s
+    print(f'bench-ros{" (quick)" if a.quick else ""}: {a.n_drones} drones, {episodes} episode(s), '
+          f'random navigation, drones as fast as possible, Fast DDS on loopback')
+    print(f'{"":28}{"slots":>8}{"seconds":>10}{"slots/s":>10}')
+    print(f'{"ROS 2 mission":28}{slots:8d}{elapsed:10.2f}{ros_rate:10.1f}')
+    print(f'{"ROS 2 incl. start-up":28}{slots:8d}{wall:10.2f}{slots / wall:10.1f}')
+    print(f'{"in-process SmogParallelEnv":28}{env_steps:8d}{env_s:10.3f}{env_rate:10.1f}')
+    print(f'in-process / ROS: {env_rate / ros_rate:.1f}x;  target >= 50 slots/s over ROS: '
+          f'{"met" if ros_rate >= 50 else "MISSED"}')
+    if env_steps != slots:  # same starts, same policy, same science: same episodes
+        raise SystemExit(f'bench-ros: {env_steps} env steps but {slots} ROS slots')
+
+
+if __name__ == '__main__':
+    main()

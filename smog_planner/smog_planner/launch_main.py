@@ -1,0 +1,80 @@
+"""mission_launch: run a ROS 2 YAML launch file with smog's runner (no `ros2 launch` here).
+
+    mission_launch [FILE | PKG FILE] [name:=value ...] [--dry-run] [--show-args]
+
+With no FILE, runs smog_planner's installed mission.launch.yaml. PKG FILE finds FILE in the
+package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
+(0 clean, 1 a process failed), or 2 when the file or its arguments are wrong.
+"""
+
+import argparse
+import os
+import sys
+
+from smog_planner import launcher
+
+DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_planner', 'mission.launch.yaml'
+
+
+def _find_in_share(package: str, file_name: str) -> str:
+    # ros2launch's get_share_file_path_from_package: the one file of that name under share/.
+    share = launcher.find_package_share(package)
+    found = [os.path.join(root, file_name) for root, _, files in os.walk(share)
+             if file_name in files]
+    if not found:
+        raise launcher.LaunchError(f"file '{file_name}' was not found in the share directory of "
+                                   f"package '{package}' which is at '{share}'")
+    if len(found) > 1:
+        raise launcher.LaunchError(f"multiple files named '{file_name}' found in the share "
+                                   f"directory of package '{package}': {found}")
+    return found[0]
+
+
+def _launch_file(positional: list) -> str:
+    if not positional:
+        try:
+            return _find_in_share(DEFAULT_PACKAGE, DEFAULT_FILE)
+        except launcher.LaunchError as exc:
+            raise launcher.LaunchError(f'{exc} (is the workspace built? make setup)') from None
+    if len(positional) == 1:
+        if os.path.isfile(positional[0]):
+            return positional[0]
+        raise launcher.LaunchError(f"no launch file '{positional[0]}' (to name a package's "
+                                   'launch file, give PKG FILE)')
+    if len(positional) == 2:
+        return _find_in_share(*positional)
+    raise launcher.LaunchError(f'expected FILE or PKG FILE, got {positional}')
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='mission_launch', description='Run a ROS 2 YAML launch file (a subset of '
+        "'ros2 launch', for machines without it).")
+    parser.add_argument('words', nargs='*', metavar='FILE | PKG FILE | name:=value',
+                        help='the launch file (default: smog_planner mission.launch.yaml) '
+                        'and launch arguments')
+    parser.add_argument('--dry-run', action='store_true',
+                        help='print the resolved command lines instead of starting them')
+    parser.add_argument('-s', '--show-args', '--show-arguments', action='store_true',
+                        help='show the launch arguments of the file and exit')
+    options = parser.parse_intermixed_args(argv)
+    arguments = [w for w in options.words if ':=' in w]
+    try:
+        description = launcher.LaunchDescription(
+            _launch_file([w for w in options.words if ':=' not in w]))
+        if options.show_args:
+            print(description.format_arguments())
+            return 0
+        specs = description.resolve(arguments)
+    except launcher.LaunchError as exc:
+        print(f'mission_launch: error: {exc}', file=sys.stderr)
+        return 2
+    if options.dry_run:
+        # The params files stay, so that the printed command lines can be run by hand.
+        print(launcher.format_specs(specs))
+        return 0
+    return launcher.run(specs)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

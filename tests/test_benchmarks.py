@@ -1,0 +1,24 @@
+"""The benchmark scripts run (their --quick, CI-sized configuration) and print their tables.
+
+Speed is judged from the tables they print, never asserted here: timings on a shared
+machine would make a flaky test. What is asserted is that each measures what it says.
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('script, expect', [
+    ('smog_assimilator/benchmarks/bench_blue.py', 'faster than sklearn'),
+    ('smog_planner/benchmarks/bench_train.py', 'updates/s'),
+    ('smog_planner/benchmarks/bench_ros.py', 'slots/s'),
+])
+def test_quick_benchmark_runs(script, expect):
+    r = subprocess.run([sys.executable, str(ROOT / script), '--quick'], capture_output=True,
+                       text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert expect in r.stdout and 'quick' in r.stdout.lower()

@@ -1,0 +1,122 @@
+"""The mission over ROS 2: launch-runner bring-up, slot order, equivalence with the in-process
+env, clean SIGINT, and a drone killed mid-episode."""
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from mission_harness import Mission, Observer
+from smog_drone_sim.convert import map_values
+from smog_planner.env import SmogParallelEnv
+
+N = 3
+
+
+@pytest.fixture
+def observer():
+    obs = Observer(N)
+    yield obs
+    obs.close()
+
+
+def _cmdline(pid):
+    with open(f'/proc/{pid}/cmdline', 'rb') as f:
+        return f.read().replace(b'\0', b' ').decode()
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _done(o):
+    return any(s.done for s in o.get('/smog/global_state'))
+
+
+def test_episode_in_order_and_equal_to_the_env(observer):
+    seed = 3
+    mission = Mission(n_drones=N, mode='random', seed=seed, episodes=1)
+    try:
+        assert mission.wait(180) == 0, mission.output[-4000:]
+        observer.wait_for(_done, 10, 'the final global state')
+    finally:
+        mission.kill()
+    assert 'Traceback' not in mission.output, mission.output[-4000:]
+
+    states = observer.get('/smog/global_state')
+    rewards = observer.get('/smog/rewards')
+    steps = [s.step for s in states]
+    assert steps == list(range(len(states))) and states[-1].done and len(states) > 3
+    assert [r.step for r in rewards] == list(range(1, len(states)))
+    assert all(s.episode == 0 for s in states + rewards)
+
+    # Replay the same start cells and actions in one process: same maps, same rewards.
+    start = observer.get('/smog/episode_start')[0]
+    actions = {}
+    for i in range(N):
+        for w in observer.get(f'/drone_{i}/waypoint'):
+            actions[(w.step, f'drone_{i}')] = 100 if w.land else w.cell
+    env = SmogParallelEnv(n_drones=N, seed=seed)
+    env.reset(options={'start_cells': list(start.start_cells)})
+    np.testing.assert_array_equal(map_values(states[0].analysis),
+                                  env.assimilation.x_a.astype(np.float32))
+    for state, split in zip(states[1:], rewards):
+        t = state.step
+        _, rew, _, _, _ = env.step({a: actions[(t, a)] for a in env.agents})
+        np.testing.assert_array_equal(map_values(state.analysis),
+                                      env.assimilation.x_a.astype(np.float32))
+        np.testing.assert_array_equal(map_values(state.variance),
+                                      env.assimilation.result.variance.astype(np.float32))
+        assert split.team_reward == pytest.approx(env.assimilation.result.team_reward,
+                                                  rel=1e-9, abs=1e-12)
+        for i, a in enumerate(split.drone_ids):
+            assert split.rewards[i] == pytest.approx(rew.get(a, 0.0), rel=1e-9, abs=1e-12)
+        assert list(state.active) == [a in env.agents for a in env.possible_agents]
+        np.testing.assert_allclose(state.budgets, env.fleet.budgets, rtol=1e-12)
+    assert not env.agents
+
+
+def test_sigint_stops_every_node_cleanly(observer):
+    # Real time: after step 0 the drones are in flight for tens of seconds.
+    mission = Mission(n_drones=N, mode='lawnmower', time_scale=1.0)
+    try:
+        observer.wait_for(lambda o: o.get('/smog/global_state'), 60, 'the first global state')
+        time.sleep(0.5)
+        children = mission.children()
+        assert len(children) == 1 + 2 * N, children
+        mission.interrupt()
+        rc = mission.wait(60)
+    finally:
+        mission.kill()
+    assert rc == 0, mission.output[-4000:]
+    assert 'Traceback' not in mission.output, mission.output[-4000:]
+    assert not [p for p in children if _alive(p)]  # nothing left behind
+    assert not _done(observer)
+
+
+def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
+    mission = Mission(n_drones=N, mode='random', time_scale=0.02, silence_s=1.0, seed=1)
+    try:
+        observer.wait_for(lambda o: any(s.step >= 1 for s in o.get('/smog/global_state')), 60,
+                          'the first slot')
+        victims = [p for p in mission.children()
+                   if '__ns:=/drone_1' in _cmdline(p) and 'smog_drone_sim' in _cmdline(p)]
+        assert len(victims) == 1, victims
+        os.kill(victims[0], signal.SIGKILL)
+        killed_at = max(s.step for s in observer.get('/smog/global_state'))
+        assert mission.wait(120) == 0, mission.output[-4000:]
+        observer.wait_for(_done, 10, 'the final global state')
+    finally:
+        mission.kill()
+    states = observer.get('/smog/global_state')
+    assert [s.step for s in states] == list(range(len(states)))
+    lost_from = min(s.step for s in states if not s.active[1])
+    assert lost_from <= killed_at + 2
+    assert all(not s.active[1] for s in states[lost_from:])
+    assert any(s.active[0] or s.active[2] for s in states[lost_from:])  # the others flew on
+    assert 'marked lost' in mission.output
