@@ -10,6 +10,7 @@ import pytest
 from mission_harness import Mission, Observer
 from smog_drone_sim.convert import map_values
 from smog_planner.env import SmogParallelEnv
+from smog_planner.policies import make_policy, view_from_env
 
 N = 3
 
@@ -38,9 +39,23 @@ def _done(o):
     return any(s.done for s in o.get('/smog/global_state'))
 
 
-def test_episode_in_order_and_equal_to_the_env(observer):
+@pytest.fixture(scope='module')
+def checkpoint(tmp_path_factory):
+    """An (untrained) C51 learner for the greedy mode: what matters here is that the nodes
+    and the env act identically with it."""
+    from smog_planner.c51 import BatchedC51
+    env = SmogParallelEnv(n_drones=N)
+    path = tmp_path_factory.mktemp('c51') / 'checkpoint.pt'
+    BatchedC51(N, env.observation_space('drone_0')['observation'].shape[0], env.n_actions,
+               seed=5).save(path)
+    return str(path)
+
+
+@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy'])
+def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     seed = 3
-    mission = Mission(n_drones=N, mode='random', seed=seed, episodes=1)
+    extra = {'checkpoint': checkpoint} if mode == 'greedy' else {}
+    mission = Mission(n_drones=N, mode=mode, seed=seed, episodes=1, **extra)
     try:
         assert mission.wait(180) == 0, mission.output[-4000:]
         observer.wait_for(_done, 10, 'the final global state')
@@ -63,10 +78,18 @@ def test_episode_in_order_and_equal_to_the_env(observer):
             actions[(w.step, f'drone_{i}')] = 100 if w.land else w.cell
     env = SmogParallelEnv(n_drones=N, seed=seed)
     env.reset(options={'start_cells': list(start.start_cells)})
+    # The policy nodes, each deciding alone from the messages, chose what the same policy
+    # chooses for the whole team in one process.
+    policy = make_policy(mode, **({'seed': seed} if mode == 'random' else
+                                  {'checkpoint': checkpoint} if mode == 'greedy' else
+                                  {'alpha': 0.3, 'delta': 0.014}))
     np.testing.assert_array_equal(map_values(states[0].analysis),
                                   env.assimilation.x_a.astype(np.float32))
     for state, split in zip(states[1:], rewards):
         t = state.step
+        joint = policy.joint_actions(view_from_env(env, episode=0))
+        assert {a: actions[(t, a)] for a in env.agents} == \
+            {a: int(joint[i]) for i, a in enumerate(env.possible_agents) if a in env.agents}
         _, rew, _, _, _ = env.step({a: actions[(t, a)] for a in env.agents})
         np.testing.assert_array_equal(map_values(state.analysis),
                                       env.assimilation.x_a.astype(np.float32))

@@ -664,7 +664,7 @@ class BatchedC51:
         torch.save(self.state_dict(), buf)
         payload = buf.getvalue()
         header = _HEADER.pack(_MAGIC, len(payload), hashlib.sha256(payload).digest())
-        tmp = path + ".tmp"
+        tmp = os.fspath(path) + ".tmp"
         with open(tmp, "wb") as f:
             f.write(header)
             f.write(payload)
