@@ -143,3 +143,22 @@ def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
     assert all(not s.active[1] for s in states[lost_from:])
     assert any(s.active[0] or s.active[2] for s in states[lost_from:])  # the others flew on
     assert 'marked lost' in mission.output
+
+
+def test_episodes_follow_each_other_with_fresh_random_starts(observer):
+    from smog_assimilator.mission import random_start_cells
+    mission = Mission(n_drones=N, mode='lawnmower', seed=8, episodes=2)
+    try:
+        assert mission.wait(180) == 0, mission.output[-4000:]
+        observer.wait_for(lambda o: sum(s.done for s in o.get('/smog/global_state')) == 2, 10,
+                          'two finished episodes')
+    finally:
+        mission.kill()
+    states = observer.get('/smog/global_state')
+    assert [s.episode for s in states] == sorted(s.episode for s in states)
+    for e in (0, 1):
+        steps = [s.step for s in states if s.episode == e]
+        assert steps == list(range(len(steps))) and steps[-1] > 1
+    rng = np.random.default_rng(8)  # the env's reset(seed=8) stream, episode after episode
+    starts = [list(m.start_cells) for m in observer.get('/smog/episode_start')]
+    assert starts == [random_start_cells(rng, 100, N).tolist() for _ in range(2)]

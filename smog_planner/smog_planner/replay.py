@@ -65,7 +65,7 @@ _DTYPES = {
 }
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(ValueError):
     """A checkpoint (learner or replay) cannot be read or does not match what is expected."""
 
 
