@@ -702,8 +702,9 @@ def plot_curves(metrics_csv: str, png: str, baselines: Optional[Dict[str, Any]] 
                 ax.axhline(v["mae_mean"], color=colours.get(name, "tab:gray"), ls=":", lw=1.5,
                            label=f"{name} = {v['mae_mean']:.3f}")
         ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-        ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%.2g"))
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%.3g"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax2.plot(s, col("loss"), color="tab:purple")
         ax2.set_ylabel("train loss", color="tab:purple")
         ax3 = ax2.twinx()
