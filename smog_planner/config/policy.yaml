@@ -2,7 +2,7 @@
 /**:
   ros__parameters:
     drone_id: ""            # "" = the last namespace component
-    mode: greedy            # greedy (C51 from checkpoint) | random | lawnmower | greedy_variance
+    mode: greedy_variance   # greedy (C51 from checkpoint) | random | lawnmower | greedy_variance
     checkpoint: ""          # C51 checkpoint file, required by mode greedy
     seed: 0                 # the mission seed: joint random choices are drawn from (seed, episode, step)
     epsilon: 0.0            # exploration of the greedy policy

@@ -17,8 +17,8 @@ launch:
              {value: '5'}, {value: '6'}, {value: '7'}, {value: '8'}]
 - arg:
     name: mode
-    default: greedy
-    description: Policy mode of every drone's policy node
+    default: greedy_variance
+    description: 'Policy of every drone: greedy_variance, random, lawnmower, or greedy (C51, needs checkpoint)'
 - arg:
     name: checkpoint
     default: ''

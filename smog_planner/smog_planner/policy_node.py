@@ -27,7 +27,7 @@ class PolicyNode(Node):
         super().__init__('policy')
         d = MissionConfig()
         p = {name: self.declare_parameter(name, default).value for name, default in [
-            ('drone_id', ''), ('mode', 'greedy'), ('checkpoint', ''), ('seed', 0),
+            ('drone_id', ''), ('mode', 'greedy_variance'), ('checkpoint', ''), ('seed', 0),
             ('epsilon', 0.0), ('alpha', d.alpha), ('delta', d.delta), ('v0', d.v0),
             ('device', 'cpu')]}
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p['drone_id'])

@@ -466,7 +466,7 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
         return merged
     assert params(specs[0]) == {'n_drones': 2, 'episodes': 1, 'seed': 7, 'silence_s': 10.0}
     assert params(specs[3]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'seed': 7}
-    assert params(specs[4]) == {'drone_id': 'drone_1', 'mode': 'greedy', 'checkpoint': '123',
+    assert params(specs[4]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance', 'checkpoint': '123',
                                 'seed': 7}
     assert specs[3].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
