@@ -3,16 +3,20 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup test lock clean bench-blue bench-train bench-ros
+.PHONY: help setup demo test lock clean bench-blue bench-train bench-ros
 
 help:
-	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
+	@echo "make demo   - fly the 3-drone mission over ROS 2, write out/demo/ (DEMO_ARGS=...)"
 	@echo "make test   - set up if needed, then run every test"
+	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
 	@echo "make bench-blue / bench-train / bench-ros - benchmarks (QUICK=1 for the CI-sized run)"
 
 setup:
 	@bash tools/setup.sh
+
+demo: setup
+	@$(ENV) python -m smog_planner.demo $(DEMO_ARGS)
 
 test: setup
 	@$(ENV) bash tools/run_tests.sh

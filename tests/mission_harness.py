@@ -68,7 +68,8 @@ class Mission:
 
     def __init__(self, **arguments):
         cmd = [sys.executable, '-m', 'smog_planner.launch_main']
-        cmd += [f'{k}:={v}' for k, v in arguments.items()]
+        # The observer subscribes to the global state: episode 0 waits for it too.
+        cmd += [f'{k}:={v}' for k, v in {'viewers': 1, **arguments}.items()]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, start_new_session=True)
         self.lines = []

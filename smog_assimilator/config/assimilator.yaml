@@ -19,3 +19,5 @@ assimilator:
     diagnostics_period_s: 1.0
     linger_s: 1.0           # after the last episode, keep publishing this long, then exit
     summary_path: ""        # write per-episode summaries as JSON here
+    viewers: 0              # extra global-state subscribers (recorders, viewers) to wait for
+    startup_timeout_s: 60.0 # start episode 0 after this long even if the fleet is incomplete

@@ -31,7 +31,8 @@ class AssimilatorNode(Node):
             ('seed', d.seed), ('start_cells', [-1]), ('scenario', ''), ('background', ''),
             ('alpha', d.alpha), ('delta', d.delta), ('bias', d.bias), ('K', d.K),
             ('v0', d.v0), ('scheme', d.scheme), ('silence_s', 10.0), ('altitude_m', 2.0),
-            ('diagnostics_period_s', 1.0), ('linger_s', 1.0), ('summary_path', '')]}
+            ('diagnostics_period_s', 1.0), ('linger_s', 1.0), ('summary_path', ''),
+            ('viewers', 0), ('startup_timeout_s', 60.0)]}
         budgets = tuple(p['budgets']) if len(p['budgets']) > 1 else p['budgets'][0]
         self.config = MissionConfig(n_drones=p['n_drones'], budgets=budgets, alpha=p['alpha'],
                                     delta=p['delta'], bias=p['bias'], K=p['K'], v0=p['v0'],
@@ -69,7 +70,14 @@ class AssimilatorNode(Node):
         self.create_timer(0.05, self.check_silence)
         self.create_timer(p['diagnostics_period_s'], self.publish_diagnostics)
         self.finished = False
-        self.begin()
+        # Episode 0 waits for the fleet: every drone heard, every policy (plus `viewers`, e.g.
+        # a recorder) subscribed to the global state. A mission can otherwise be over before
+        # discovery has finished for a node that started a moment later.
+        self.heard_ids = set()
+        self.awaited_subscribers = self.config.n_drones + p['viewers']
+        self.startup_deadline = self._now() + p['startup_timeout_s']
+        self.started = False
+        self.startup_timer = self.create_timer(0.05, self.try_start)
 
     # -------------------------------------------------------------------- protocol
     def _stamp(self):
@@ -86,7 +94,21 @@ class AssimilatorNode(Node):
         self.start_pub.publish(m)
         self.get_logger().info(f'episode {plan.episode}: start cells {plan.start_cells.tolist()}')
 
+    def try_start(self):
+        missing = sorted(set(self.ids) - self.heard_ids)
+        subscribers = self.state_pub.get_subscription_count()
+        if missing or subscribers < self.awaited_subscribers:
+            if self._now() < self.startup_deadline:
+                return
+            self.get_logger().warn(f'starting without the whole fleet: drones not heard '
+                                   f'{missing}, {subscribers} of {self.awaited_subscribers} '
+                                   'global-state subscribers')
+        self.destroy_timer(self.startup_timer)
+        self.started = True
+        self.begin()
+
     def on_status(self, msg: DroneStatus):
+        self.heard_ids.add(msg.drone_id)
         self.core.heard(msg.drone_id, self._now())
 
     def on_observation(self, msg: Observation):
@@ -102,7 +124,7 @@ class AssimilatorNode(Node):
             self.close_slot()
 
     def check_silence(self):
-        if self.finished or self.core.ready():
+        if not self.started or self.finished or self.core.ready():
             return
         silent = self.core.silent(self._now())
         if silent:

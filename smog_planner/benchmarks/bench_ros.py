@@ -39,7 +39,7 @@ def ros_run(n_drones, episodes, seed):
     t0 = time.perf_counter()
     runner = subprocess.run(
         [sys.executable, '-m', 'smog_planner.launch_main', f'n_drones:={n_drones}',
-         'mode:=random', f'episodes:={episodes}', f'seed:={seed}'],
+         'mode:=random', f'episodes:={episodes}', f'seed:={seed}', 'viewers:=1'],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
     wall = time.perf_counter() - t0
     time.sleep(0.5)

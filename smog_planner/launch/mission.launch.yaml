@@ -39,6 +39,10 @@ launch:
     name: silence_s
     default: '10.0'
     description: Seconds without news after which the assimilator marks a drone lost
+- arg:
+    name: viewers
+    default: '0'
+    description: Extra global-state subscribers (recorders, viewers) episode 0 waits for
 
 # Parameter values made of substitutions are typed by YAML rules: "'$(var x)'" keeps a string
 # a string (mode:=1, a numeric checkpoint name), float() keeps a double a double (time_scale:=1).
@@ -55,6 +59,7 @@ launch:
     - {name: episodes, value: $(var episodes)}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
+    - {name: viewers, value: $(var viewers)}
 
 - group:
     if: "$(eval '$(var n_drones) > 0')"

@@ -11,9 +11,13 @@ OUT/mission.mcap. After the runner exits, everything else is computed from that 
   OUT/maps.png         truth, background x_b, final analysis x_a with the drones' tracks,
                        posterior variance
   OUT/convergence.png  MAE(x_a) per slot and the team reward per slot
-The ROS graph is private: ROS_DOMAIN_ID is derived from the pid unless set, and discovery is
-localhost only. Exit status 0 on success, 1 when the mission or its recording fails, 2 on bad
-arguments, 130 when interrupted.
+The scheme is read from the recorded rewards; bias, alpha and delta from the assimilator's
+installed parameters file (the launch file does not override them).
+The ROS graph is private: ROS_DOMAIN_ID is derived from the pid unless set, discovery is
+localhost only; episode 0 waits until the recorder has discovered the global state.
+Exit status 0 on success (a node that fails to shut down after a complete, recorded mission
+is a warning), 1 when the mission or its recording fails, 2 on bad arguments, 130 when
+interrupted (SIGINT, SIGTERM, SIGHUP: the mission is stopped and the partial recording closed).
 """
 from __future__ import annotations
 
@@ -111,8 +115,13 @@ class Runner:
             self.proc.send_signal(signal.SIGINT)
 
     def kill(self):
-        if self.proc.poll() is None:
+        """SIGKILL the runner's session: the runner, or nodes it left behind."""
+        try:
             os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass                    # all gone (the usual case once the runner has exited)
+        if self.proc.poll() is None:
+            self.proc.wait()
 
     def stop(self, grace: float = 30.0) -> int:
         """SIGINT (the runner stops its nodes), then SIGKILL after grace seconds."""
@@ -164,10 +173,13 @@ def fly(args, recording_path: str, n_drones: int) -> dict:
     """Run the mission with a Recorder up; returns run facts; raises DemoError on failure."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from .recorder import Recorder, mission_topics
 
-    rclpy.init()
+    # Our own SIGINT handling (KeyboardInterrupt in this thread), not rclpy's: on Ctrl-C the
+    # runner must be stopped and the recording closed, not the context shut under the spinner.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     progress = Progress()
     recorder = Recorder(recording_path, mission_topics(n_drones),
                         node_name=f'smog_demo_recorder_{os.getpid()}', on_message=progress)
@@ -177,8 +189,9 @@ def fly(args, recording_path: str, n_drones: int) -> dict:
     spinner.start()
     runner, t0, interrupted = None, time.monotonic(), False
     try:
+        # viewers=1: episode 0 waits until the recorder has discovered the global state.
         arguments = {'n_drones': n_drones, 'mode': args.mode, 'episodes': args.episodes,
-                     'seed': args.seed, 'time_scale': args.time_scale}
+                     'seed': args.seed, 'time_scale': args.time_scale, 'viewers': 1}
         if args.checkpoint:
             arguments['checkpoint'] = os.path.abspath(args.checkpoint)
         runner = Runner(arguments, args.quiet)
@@ -222,17 +235,21 @@ def fly(args, recording_path: str, n_drones: int) -> dict:
         rclpy.try_shutdown()
     if interrupted:
         raise KeyboardInterrupt
-    if rc != 0:
-        raise DemoError(f'the mission failed: the launch runner exited with status {rc}. '
-                        'Last output:\n' + '\n'.join(runner.tail))
     if not progress.complete(args.episodes):
-        got = sorted(progress.done_steps)
-        raise DemoError(f'the mission ended but the recording lacks the end of episode(s) '
-                        f'{[e for e in range(args.episodes) if e not in got] or "?"} '
-                        f'(the final global state or some rewards never arrived); see '
-                        f'{recording_path}. Last output:\n' + '\n'.join(runner.tail))
+        missing = [e for e in range(args.episodes) if e not in progress.done_steps]
+        silent = [t for t, _, _ in mission_topics(n_drones) if not counts.get(t)]
+        why = (f'the launch runner exited with status {rc}' if rc != 0 else
+               f'the runner exited cleanly but the recording lacks the end of episode(s) '
+               f'{missing or "?"} (final global state or rewards)')
+        raise DemoError(f'the mission failed: {why}' +
+                        (f'; nothing was recorded on {silent}' if silent else '') +
+                        f'. Recording: {recording_path}. Last output:\n' +
+                        '\n'.join(runner.tail))
+    # Every episode was flown and recorded; a non-zero status now is a node that did not
+    # shut down cleanly: said, and kept in the summary, but the mission's results stand.
+    problems = [line for line in runner.tail if '[ERROR]' in line] if rc != 0 else []
     return {'runner_exit_status': rc, 'wall_s': wall, 'message_counts': counts,
-            'runner_command': ' '.join(runner.cmd)}
+            'runner_command': ' '.join(runner.cmd), 'shutdown_problems': problems}
 
 
 # ------------------------------------------------------------------------------ analysis
@@ -246,6 +263,7 @@ class Episode:
     states: dict = field(default_factory=dict)        # step -> GlobalState
     rewards: dict = field(default_factory=dict)       # step -> RewardSplit
     observations: dict = field(default_factory=lambda: collections.defaultdict(dict))
+    waypoints: dict = field(default_factory=lambda: collections.defaultdict(dict))
 
 
 def load_recording(path: str) -> tuple[dict, object]:
@@ -269,6 +287,8 @@ def load_recording(path: str) -> tuple[dict, object]:
             background = background or m
         elif topic.endswith('/observation'):
             ep(m.episode).observations[m.drone_id].setdefault(m.step, m)
+        elif topic.endswith('/waypoint'):
+            ep(m.episode).waypoints[m.drone_id].setdefault(m.step, m)
     return episodes, background
 
 
@@ -289,6 +309,17 @@ def check_complete(episodes: dict, expected: int):
             raise DemoError(f'episode {e}: the recording misses the rewards of slots {missing}')
         if ep.start is None:
             raise DemoError(f'episode {e}: the recording misses its EpisodeStart')
+        # A drone active after slot t reported slot t (the assimilator waited for it), and
+        # a drone active after slot t - 1 was sent a waypoint for slot t.
+        for i, d in enumerate(ep.states[0].drone_ids):
+            no_obs = [t for t in steps if ep.states[t].active[i] and t not in ep.observations[d]]
+            no_wp = [t for t in steps[1:] if ep.states[t - 1].active[i]
+                     and t not in ep.waypoints[d]]
+            if no_obs or no_wp:
+                what = ([f'observations of slots {no_obs}'] if no_obs else []) + \
+                    ([f'waypoints of slots {no_wp}'] if no_wp else [])
+                raise DemoError(f"episode {e}: the recording misses {d}'s "
+                                f"{' and '.join(what)}")
 
 
 def mission_parameters() -> dict:
@@ -416,16 +447,16 @@ def plot_maps(path, grid, truth, x_b, final_state, summary, mission: dict):
     _image(a, grid, truth, f"Truth $x_t$ ({mission['scenario']})\nmean {truth.mean():.1f} ppm, "
            f"max {truth.max():.0f} ppm", label, 'viridis', conc, fig)
     _image(b, grid, x_b, f"Background $x_b$ (/smog/background)\nMAE vs truth "
-           f"{summary['mae_background_ppm']:.2f} ppm; bias {summary['bias']}, "
+           f"{summary['mae_background_ppm']:.3g} ppm; bias {summary['bias']}, "
            f"alpha {summary['alpha']}", label, 'viridis', conc, fig)
     _image(c, grid, x_a, f"Analysis $x_a$ after slot {summary['steps']}, with the drones' "
            f"tracks\n"
-           f"MAE vs truth {summary['mae_analysis_ppm']:.2f} ppm "
+           f"MAE vs truth {summary['mae_analysis_ppm']:.3g} ppm "
            f"({100 * (summary['mae_reduction'] or 0):.0f}% below $x_b$)", label, 'viridis',
            conc, fig)
     handles, labels = _tracks(c, grid, summary, ids, legend=True)
     _image(d, grid, var, f"Posterior variance diag($B - KHB$) after slot {summary['steps']}\n"
-           f"mean {summary['mean_variance_ppm2']:.2f} ppm², max {var.max():.1f} ppm²",
+           f"mean {summary['mean_variance_ppm2']:.3g} ppm², max {var.max():.3g} ppm²",
            'posterior error variance (ppm², log scale; sensed cells ~0)', 'magma',
            SymLogNorm(linthresh=0.01, vmin=0.0, vmax=max(float(var.max()), 0.1)), fig)
     c.set_xlim(grid.extent[0], grid.extent[1])
@@ -454,10 +485,11 @@ def plot_convergence(path, summaries, mission: dict):
         mae = s['mae_analysis_per_step_ppm']
         tag = f"episode {s['episode']}" if many else 'analysis'
         top.plot(range(len(mae)), mae, 'o-', color=colour, ms=4, label=f'MAE($x_a$), {tag}')
-        top.axhline(s['mae_background_ppm'], color=colour, ls='--', lw=1,
-                    label=f"MAE($x_b$) = {s['mae_background_ppm']:.2f} ppm, background"
-                    + (f", episode {s['episode']}" if many else ''))
-        top.annotate(f'{mae[-1]:.2f} ppm', (len(mae) - 1, mae[-1]), textcoords='offset points',
+        if k == 0 or s['mae_background_ppm'] != summaries[0]['mae_background_ppm']:
+            top.axhline(s['mae_background_ppm'], color='black' if k == 0 else colour, ls='--',
+                        lw=1, label=f"MAE($x_b$) = {s['mae_background_ppm']:.3g} ppm, "
+                        'background' + (f", episode {s['episode']}" if k else ''))
+        top.annotate(f'{mae[-1]:.3g} ppm', (len(mae) - 1, mae[-1]), textcoords='offset points',
                      xytext=(0, 8), ha='center', fontsize=9, color=colour)
         steps = np.arange(1, len(s['team_reward_per_step']) + 1)
         if many:
@@ -497,8 +529,8 @@ def _result_line(summaries) -> str:
     for s in summaries:
         flown = '/'.join(f'{v:.0f}' for v in s['distance_flown_m'].values())
         parts.append(f"episode {s['episode']}: {s['steps']} slots, MAE(x_a) "
-                     f"{s['mae_analysis_ppm']:.2f} ppm vs MAE(x_b) "
-                     f"{s['mae_background_ppm']:.2f} ppm "
+                     f"{s['mae_analysis_ppm']:.3g} ppm vs MAE(x_b) "
+                     f"{s['mae_background_ppm']:.3g} ppm "
                      f"({-100 * (s['mae_reduction'] or 0):+.0f}%), flown {flown} m, "
                      f"lost {', '.join(s['lost']) or 'none'}")
     s0 = summaries[0]
@@ -529,7 +561,11 @@ def run(args) -> int:
     params = mission_parameters()
     scenario = scenario_from(params['scenario'] or '')
     episodes, background = load_recording(files['recording'])
-    check_complete(episodes, args.episodes)
+    try:
+        check_complete(episodes, args.episodes)
+    except DemoError as exc:
+        raise DemoError(f'{exc}: the recorder missed messages the nodes exchanged (see '
+                        f"{files['recording']})") from None
     if background is None:
         raise DemoError('the recording has no background map (/smog/background)')
     grid = map_grid(background)
@@ -548,6 +584,7 @@ def run(args) -> int:
                                                    'resolution_m': grid.resolution},
                'ros_domain_id': int(os.environ['ROS_DOMAIN_ID']),
                'runner_exit_status': run_facts['runner_exit_status'],
+               'shutdown_problems': run_facts['shutdown_problems'],
                'wall_s': round(run_facts['wall_s'], 2),
                'recorded_messages': dict(sorted(run_facts['message_counts'].items()))}
     with open(files['summary'], 'w') as f:
@@ -566,12 +603,23 @@ def run(args) -> int:
     print(f"  summary      {files['summary']}")
     print(f"  maps         {files['maps']}")
     print(f"  convergence  {files['convergence']}")
+    if run_facts['runner_exit_status'] != 0:
+        print(f"{PREFIX} warning: the mission finished and was recorded, but the launch runner "
+              f"exited with status {run_facts['runner_exit_status']} while shutting the nodes "
+              'down:\n  ' + '\n  '.join(run_facts['shutdown_problems'] or ['(no error lines)']),
+              file=sys.stderr, flush=True)
     print(_result_line(summaries), flush=True)
     return 0
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt    # SIGTERM/SIGHUP: stop the mission and close the recording too
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _terminate)
     try:
         return run(args)
     except DemoError as exc:

@@ -36,9 +36,9 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rclpy.node import Node
 
-__all__ = ['DELIMITER', 'McapRecorder', 'Recorder', 'message_class', 'message_definition',
-           'mission_topics', 'qos_profiles_yaml', 'read_messages', 'record_qos', 'type_hash',
-           'type_name']
+__all__ = ['DELIMITER', 'McapRecorder', 'Recorder', 'header_stamp_ns', 'message_class',
+           'message_definition', 'mission_topics', 'qos_profiles_yaml', 'read_messages',
+           'record_qos', 'type_hash', 'type_name']
 
 DELIMITER = '=' * 80 + '\n'
 LIBRARY = f'smog recorder (mcap-python {mcap.__version__})'
@@ -250,7 +250,7 @@ class McapRecorder:
 
     def write(self, topic: str, msg, log_time_ns: int, publish_time_ns: Optional[int] = None,
               msg_type=None, offered_qos: Iterable = ()) -> None:
-        """Append one message (an rclpy message, or its CDR bytes with msg_type or a known topic)."""
+        """Append one message: an rclpy message, or its CDR bytes (msg_type if topic is new)."""
         if isinstance(msg, (bytes, bytearray, memoryview)):
             data = bytes(msg)
         else:

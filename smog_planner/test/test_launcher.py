@@ -464,7 +464,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
             assert key == spec.node_name
             merged.update(value['ros__parameters'])
         return merged
-    assert params(specs[0]) == {'n_drones': 2, 'episodes': 1, 'seed': 7, 'silence_s': 10.0}
+    assert params(specs[0]) == {'n_drones': 2, 'episodes': 1, 'seed': 7, 'silence_s': 10.0,
+                                'viewers': 0}
     assert params(specs[3]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'seed': 7}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance', 'checkpoint': '123',
                                 'seed': 7}
@@ -476,7 +477,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
 def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
-        'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s']
+        'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
+        'viewers']
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 7
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 17
