@@ -235,8 +235,8 @@ def run(args) -> List[dict]:
 
 
 def print_table(rows, args):
-    label = "quick (CI-sized, noisy) " if args.quick else ""
-    print(f"C51 training updates/s, {label}(N={args.n_agents} agents, batch={args.batch}, "
+    label = "[quick: CI-sized, noisy] " if args.quick else ""
+    print(f"C51 training updates/s {label}(N={args.n_agents} agents, batch={args.batch}, "
           f"obs_dim={args.obs_dim}, actions={args.n_actions}, atoms=51, hidden=(128, 64), "
           f"device={args.device})")
     print(f"torch {torch.__version__}, {platform.processor() or platform.machine()}, "
