@@ -119,6 +119,9 @@ def test_sigint_stops_every_node_cleanly(observer):
     assert rc == 0, mission.output[-4000:]
     assert 'Traceback' not in mission.output, mission.output[-4000:]
     assert not [p for p in children if _alive(p)]  # nothing left behind
+    # Every node itself exited 0 (the runner also forgives a node killed by our SIGINT).
+    clean = [line for line in mission.lines if 'process has finished cleanly' in line]
+    assert len(clean) == 1 + 2 * N, mission.output[-4000:]
     assert not _done(observer)
 
 
@@ -141,9 +144,13 @@ def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
     lost_from = min(s.step for s in states if not s.active[1])
     assert lost_from <= killed_at + 2
     assert all(not s.active[1] for s in states[lost_from:])
-    if np.array(states[killed_at].active)[[0, 2]].any():  # the others still flew: they flew on
-        assert any(s.active[0] or s.active[2] for s in states[lost_from:-1])
-    assert 'marked lost' in mission.output
+    # Only drone_1 was lost: the others went inactive exactly when they reported landing.
+    lost_lines = [line for line in mission.output.splitlines() if 'marked lost' in line]
+    assert lost_lines and all("['drone_1']" in line for line in lost_lines), lost_lines
+    for j in (0, 2):
+        landed = [o.step for o in observer.get(f'/drone_{j}/observation') if o.landed]
+        first_inactive = min(s.step for s in states if not s.active[j])
+        assert landed == [first_inactive], (j, landed, first_inactive)
 
 
 def test_episodes_follow_each_other_with_fresh_random_starts(observer):
@@ -163,3 +170,48 @@ def test_episodes_follow_each_other_with_fresh_random_starts(observer):
     rng = np.random.default_rng(8)  # the env's reset(seed=8) stream, episode after episode
     starts = [list(m.start_cells) for m in observer.get('/smog/episode_start')]
     assert starts == [random_start_cells(rng, 100, N).tolist() for _ in range(2)]
+
+
+def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
+    from geometry_msgs.msg import Point
+    from smog_drone_sim import qos
+    from smog_msgs.msg import EpisodeStart, GlobalState, Observation, PollutionMap, Waypoint
+    node = observer.node
+    mission = Mission(n_drones=N, mode='greedy_variance', time_scale=0.05, seed=2)
+    try:
+        observer.wait_for(lambda o: any(s.step >= 1 for s in o.get('/smog/global_state')), 60,
+                          'the first slot')
+        bad = [
+            ('/drone_0/observation', Observation(drone_id='drone_9', episode=0, step=2, ppm=1.0)),
+            ('/drone_1/observation', Observation(drone_id='drone_1', episode=0, step=40)),
+            ('/drone_2/waypoint', Waypoint(drone_id='drone_2', episode=0, step=500, cell=7)),
+            ('/drone_2/waypoint', Waypoint(drone_id='drone_0', episode=0, step=2, cell=7)),
+            ('/smog/episode_start', EpisodeStart(episode=7, drone_ids=['drone_0', 'drone_1',
+                                                                        'drone_2'],
+                                                 start_cells=[1, 2, 999],
+                                                 budgets=[-5.0, 1.0, 1.0])),
+            ('/smog/global_state', GlobalState(
+                episode=0, step=99, drone_ids=['drone_0', 'drone_1', 'drone_2'],
+                positions=[Point(x=25.0, y=25.0)] * 3, budgets=[1.0], active=[True] * 3,
+                analysis=PollutionMap(width=10, height=10, resolution=50.0, data=[1.0, 2.0]),
+                variance=PollutionMap(width=10, height=10, resolution=50.0))),
+        ]
+        pubs = {}
+        for topic, msg in bad:
+            if topic not in pubs:
+                profile = qos.LATEST if topic.startswith('/smog/') else qos.EVENTS
+                pubs[topic] = node.create_publisher(type(msg), topic, profile)
+        time.sleep(1.0)  # discovery of the test's publishers
+        for topic, msg in bad:
+            pubs[topic].publish(msg)
+        assert mission.wait(180) == 0, mission.output[-4000:]
+        observer.wait_for(_done, 10, 'the final global state')
+    finally:
+        mission.kill()
+    out = mission.output
+    assert 'Traceback' not in out and 'marked lost' not in out, out[-4000:]
+    for who in ('assimilator', 'drone_0.drone', 'drone_1.drone', 'drone_2.drone',
+                'drone_0.policy'):
+        assert any(who in line and 'refused' in line for line in out.splitlines()), who
+    states = [s for s in observer.get('/smog/global_state') if s.step != 99]
+    assert [s.step for s in states] == list(range(len(states))) and states[-1].done

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import credit
-from .blue import BlueParams, blue_analysis
+from .blue import BlueParams, blue_analysis, newest_groups
+from .credit import BIASES
 
 SCHEMES = ('equal_split', 'difference', 'gt_equal_split', 'gt_difference')
-BIASES = ('over', 'under', 'none')
 
 
 @dataclass(frozen=True)
@@ -133,10 +133,10 @@ class Assimilation:
         all_cells = np.concatenate(self._cells)
         all_ppm = np.concatenate(self._ppm)
 
-        # Difference rewards drop each drone's reading of this slot: index groups into y.
-        first_new = all_cells.size - idx.size
-        groups = [np.array([first_new + k]) if s else np.zeros(0, np.int64)
-                  for k, s in zip(np.cumsum(sensed) - 1, sensed)]
+        # Difference rewards drop each drone's reading of this slot (none if it did not sense).
+        groups = newest_groups(np.concatenate(self._drone),
+                               np.repeat(np.arange(step + 1), [c.size for c in self._cells]),
+                               drones=range(self.n_drones), step=step)
         rewarding = step > 0
         need_full = rewarding and self.config.scheme == 'gt_difference'
         res = blue_analysis(self.x_b, all_cells, all_ppm, self.coords, self.config.alpha,

@@ -63,7 +63,7 @@ class AssimilatorNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
             self.create_subscription(Observation, f'/{drone}/{qos.OBSERVATION}',
-                                     self.on_observation, qos.EVENTS)
+                                     lambda m, d=drone: self.on_observation(m, d), qos.EVENTS)
             self.create_subscription(DroneStatus, f'/{drone}/{qos.DRONE_STATUS}',
                                      self.on_status, qos.STATUS)
         self.background_pub.publish(map_msg(self.grid, x_b, self._stamp(), z=self.altitude))
@@ -111,8 +111,13 @@ class AssimilatorNode(Node):
         self.heard_ids.add(msg.drone_id)
         self.core.heard(msg.drone_id, self._now())
 
-    def on_observation(self, msg: Observation):
+    def on_observation(self, msg: Observation, topic_drone: str):
         if self.finished:
+            return
+        if msg.drone_id != topic_drone:
+            self.core.counters['invalid'] += 1
+            self.get_logger().warn(f'observation refused (invalid): {msg.drone_id!r} '
+                                   f'on /{topic_drone}/{qos.OBSERVATION}')
             return
         v = self.core.offer(ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell,
                                           msg.ppm, msg.budget_remaining, msg.landed),
@@ -130,8 +135,10 @@ class AssimilatorNode(Node):
         if silent:
             self.get_logger().error(f'episode {self.core.episode} step {self.core.step}: '
                                     f'no word from {silent} for {self.core.silence_s} s: '
-                                    'marked lost, the slot goes on without them')
-            self.close_slot()
+                                    'marked lost, the episode goes on without them')
+            self.core.mark_lost(silent)
+            if self.core.ready():
+                self.close_slot()
 
     def close_slot(self):
         out = self.core.close_slot(self._now())
@@ -166,8 +173,11 @@ class AssimilatorNode(Node):
         self.summaries.append(summary)
         self.get_logger().info(f'episode {out.episode} done: {json.dumps(summary)}')
         if self.summary_path:
-            with open(self.summary_path, 'w') as f:
-                json.dump(self.summaries, f, indent=1)
+            try:
+                with open(self.summary_path, 'w') as f:
+                    json.dump(self.summaries, f, indent=1)
+            except OSError as e:
+                self.get_logger().error(f'could not write the summary: {e}')
         if self.episodes and out.episode + 1 >= self.episodes:
             self.finished = True
             self.get_logger().info(f'{self.episodes} episode(s) done; exiting in {self.linger} s')

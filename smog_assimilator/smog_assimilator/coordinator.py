@@ -18,6 +18,9 @@ from smog_drone_sim.grid import Grid
 from .assimilation import Assimilation, SlotResult
 from .mission import random_start_cells
 
+# A reading above 100 % by volume is not a concentration (and would overflow the maps).
+MAX_PPM = 1e6
+
 
 @dataclass(frozen=True)
 class ObservationIn:
@@ -60,7 +63,6 @@ class SlotOutcome:
     cells: np.ndarray
     budgets: np.ndarray
     active: np.ndarray
-    lost_now: tuple
     done: bool
 
 
@@ -85,6 +87,8 @@ class Coordinator:
                              f'{assimilation.n_drones} drones')
         N = len(self.drone_ids)
         self.b_max = np.broadcast_to(np.asarray(budgets, dtype=np.float64), (N,)).copy()
+        if not np.all(np.isfinite(self.b_max)) or np.any(self.b_max < 0):
+            raise ValueError(f'budgets must be finite and >= 0 m, got {budgets!r}')
         self.fixed_start = None if start_cells is None else np.asarray(start_cells, np.int64)
         if self.fixed_start is not None and (self.fixed_start.shape != (N,) or np.any(
                 (self.fixed_start < 0) | (self.fixed_start >= grid.n))):
@@ -132,11 +136,17 @@ class Coordinator:
     def offer(self, obs: ObservationIn, now: float) -> Verdict:
         v = self._judge(obs)
         self.counters[v.kind] += 1
-        if v.accepted:
-            i = self._index[obs.drone_id]
-            self._received[i] = obs
+        i = self._index.get(obs.drone_id)
+        if v.accepted or (v.kind == 'invalid' and self._awaited(i)):
+            # A drone never re-sends a refused reading: the slot goes on without one from it
+            # (position and budget unchanged), or it would wait for ever.
+            self._received[i] = obs if v.accepted else None
             self._heard[i] = max(self._heard[i], now)
         return v
+
+    def _awaited(self, i) -> bool:
+        return (i is not None and self.episode >= 0 and bool(self.expected[i])
+                and i not in self._received)
 
     def _judge(self, o: ObservationIn) -> Verdict:
         i = self._index.get(o.drone_id)
@@ -154,6 +164,8 @@ class Coordinator:
         if self.lost[i]:
             return Verdict('stale', f'{key}: drone was marked lost')
         if i in self._received:
+            if self._received[i] is None:
+                return Verdict('invalid', f'{key}: its reading of this step was already refused')
             same = self._received[i] == o or (self._received[i].landed and o.landed)
             return Verdict('duplicate' if same else 'invalid',
                            f'{key}: already received' + ('' if same else ' a different reading'))
@@ -161,10 +173,16 @@ class Coordinator:
             return Verdict('invalid', f'{key}: drone has landed')
         if not 0 <= o.cell < self.grid.n:
             return Verdict('invalid', f'{key}: cell {o.cell} outside the {self.grid.n}-cell grid')
-        if not o.landed and not (math.isfinite(o.ppm) and o.ppm >= 0):
+        if self.step == 0 and o.cell != self.cells[i]:
+            return Verdict('invalid', f'{key}: start cell {o.cell}, planned {self.cells[i]}')
+        if self.step > 0 and not o.landed and o.cell == self.cells[i]:
+            return Verdict('invalid', f'{key}: a reading at the cell it was already in')
+        if not o.landed and not (math.isfinite(o.ppm) and 0 <= o.ppm <= MAX_PPM):
             return Verdict('invalid', f'{key}: reading {o.ppm!r} ppm is not a concentration')
-        if not (math.isfinite(o.budget_remaining) and o.budget_remaining >= 0):
-            return Verdict('invalid', f'{key}: budget {o.budget_remaining!r} m')
+        if not (math.isfinite(o.budget_remaining)
+                and 0 <= o.budget_remaining <= self.budgets[i] * (1 + 1e-9)):
+            return Verdict('invalid', f'{key}: budget {o.budget_remaining!r} m after '
+                                      f'{self.budgets[i]!r} m')
         return Verdict('accepted')
 
     def ready(self) -> bool:
@@ -177,16 +195,24 @@ class Coordinator:
         return [self.drone_ids[i] for i in np.flatnonzero(self.expected)
                 if i not in self._received and now - self._heard[i] > self.silence_s]
 
+    def mark_lost(self, drone_ids) -> None:
+        """Stop waiting for these drones, for good; the others' slot goes on."""
+        for d in drone_ids:
+            i = self._index[d]
+            self.lost[i] = True
+            self.active[i] = False
+
     # --------------------------------------------------------------------- slots
     def close_slot(self, now: float) -> SlotOutcome:
-        """Assimilate the current step; awaited drones that did not report are marked lost."""
+        """Assimilate the current step, once ready() (every awaited drone has reported)."""
+        if not self.ready():
+            raise RuntimeError(f'step {self.step} closed before every awaited drone reported')
         N = len(self.drone_ids)
-        missing = [i for i in np.flatnonzero(self.expected) if i not in self._received]
-        self.lost[missing] = True
-        self.active[missing] = False
         sensed = np.zeros(N, dtype=bool)
         ppm = np.full(N, np.nan)
         for i, o in self._received.items():
+            if o is None:  # refused reading: nothing sensed, nothing moved
+                continue
             self.cells[i], self.budgets[i] = o.cell, o.budget_remaining
             if o.landed:
                 self.active[i] = False
@@ -194,8 +220,7 @@ class Coordinator:
                 sensed[i], ppm[i] = True, o.ppm
         result = self.assimilation.assimilate(self.step, self.cells, ppm, sensed)
         outcome = SlotOutcome(self.episode, self.step, result, self.cells.copy(),
-                              self.budgets.copy(), self.active.copy(),
-                              tuple(self.drone_ids[i] for i in missing), not self.active.any())
+                              self.budgets.copy(), self.active.copy(), not self.active.any())
         self.step += 1
         self._received = {}
         self._heard = np.maximum(self._heard, now)  # a new slot: flight time starts now

@@ -22,11 +22,14 @@ import math
 
 import numpy as np
 
+from smog_drone_sim.background import BIAS_MODES
+
 __all__ = ['BIASES', 'team_reward', 'team_reward_from_means', 'equal_split',
            'difference_contributions', 'difference_rewards', 'gt_team_reward',
            'gt_difference_contributions', 'gt_difference_rewards']
 
-BIASES = ('over', 'under', 'none')
+# The background's error sign: one list for the background generator and the reward.
+BIASES = BIAS_MODES
 
 
 def _sign(bias) -> float:

@@ -33,7 +33,7 @@ def test_a_slot_closes_when_every_drone_reported():
     assert c.step == 1
 
 
-def test_keys_duplicates_and_bad_readings_are_refused_and_counted():
+def test_keys_and_duplicates_are_refused_and_counted():
     c = _coord(start_cells=[3, 4])
     c.begin_episode(0.0)
     o = _obs('drone_0', 0, 0, 3)
@@ -43,15 +43,40 @@ def test_keys_duplicates_and_bad_readings_are_refused_and_counted():
     assert c.offer(_obs('drone_9', 0, 0, 3), 0).kind == 'unknown'
     assert c.offer(_obs('drone_1', 1, 0, 4), 0).kind == 'future'
     assert c.offer(_obs('drone_1', 0, 1, 4), 0).kind == 'future'
-    assert c.offer(_obs('drone_1', 0, 0, 400), 0).kind == 'invalid'
-    assert c.offer(_obs('drone_1', 0, 0, 4, ppm=float('nan')), 0).kind == 'invalid'
-    assert c.offer(_obs('drone_1', 0, 0, 4, ppm=-1.0), 0).kind == 'invalid'
-    assert c.offer(_obs('drone_1', 0, 0, 4, budget=float('inf')), 0).kind == 'invalid'
     assert c.offer(_obs('drone_1', 0, 0, 4), 0).accepted
     c.close_slot(1.0)
     assert c.offer(_obs('drone_1', 0, 0, 4), 2).kind == 'stale'
-    assert c.counters == {'accepted': 2, 'duplicate': 1, 'invalid': 5, 'unknown': 1,
+    assert c.counters == {'accepted': 2, 'duplicate': 1, 'invalid': 1, 'unknown': 1,
                           'future': 2, 'stale': 1}
+
+
+@pytest.mark.parametrize('bad', [
+    dict(cell=400), dict(cell=5),                 # off the grid; not the planned start cell
+    dict(ppm=float('nan')), dict(ppm=-1.0), dict(ppm=1e308),
+    dict(budget=float('inf')), dict(budget=2500.0),  # a budget cannot grow
+])
+def test_a_refused_reading_does_not_stall_the_slot(bad):
+    c = _coord(start_cells=[3, 4])
+    c.begin_episode(0.0)
+    c.offer(_obs('drone_0', 0, 0, 3), 0)
+    fields = dict(cell=4, ppm=5.0, budget=1900.0) | bad
+    assert c.offer(_obs('drone_1', 0, 0, fields['cell'], fields['ppm'], fields['budget']),
+                   0).kind == 'invalid'
+    assert c.ready()  # the drone will not send it again: go on without its reading
+    assert c.offer(_obs('drone_1', 0, 0, 4), 0).kind == 'invalid'
+    out = c.close_slot(1.0)
+    assert list(out.result.sensed) == [True, False] and out.active.all()
+    assert list(out.cells) == [3, 4] and list(out.budgets) == [1900.0, 2000.0]
+
+
+def test_a_move_must_move():
+    c = _coord(start_cells=[3, 4])
+    c.begin_episode(0.0)
+    c.offer(_obs('drone_0', 0, 0, 3), 0)
+    c.offer(_obs('drone_1', 0, 0, 4), 0)
+    c.close_slot(0.5)
+    assert c.offer(_obs('drone_0', 0, 1, 3), 1).kind == 'invalid'
+    assert c.offer(_obs('drone_1', 0, 1, 4, ppm=float('nan'), landed=True), 1).accepted
 
 
 def test_silent_drone_is_lost_and_landing_ends_the_episode():
@@ -60,22 +85,50 @@ def test_silent_drone_is_lost_and_landing_ends_the_episode():
     c.offer(_obs('drone_0', 0, 0, 3), 0.5)
     c.heard('drone_1', 1.5)
     assert c.silent(3.0) == [] and c.silent(3.6) == ['drone_1']
+    c.mark_lost(['drone_1'])
     out = c.close_slot(3.6)
-    assert out.lost_now == ('drone_1',) and list(out.active) == [True, False]
+    assert list(out.active) == [True, False] and list(c.lost) == [False, True]
     assert c.offer(_obs('drone_1', 0, 1, 5), 4.0).kind == 'stale'  # lost stays lost
     assert c.offer(_obs('drone_0', 0, 1, 13, budget=1850.0), 4.0).accepted
     out = c.close_slot(4.1)
     assert out.result.rewards[1] == 0 and out.budgets[0] == 1850.0 and not out.done
-    c.offer(_obs('drone_0', 0, 2, 13, ppm=float('nan'), landed=True), 5.0)
+    assert c.offer(_obs('drone_0', 0, 2, 13, ppm=float('nan'), budget=1850.0, landed=True),
+                   5.0).accepted
     out = c.close_slot(5.1)
     assert out.done and not out.result.sensed.any()
     assert c.begin_episode(6.0).episode == 1 and c.expected.all()
 
 
+def test_one_silent_drone_does_not_take_the_others_with_it():
+    ids = ('drone_0', 'drone_1', 'drone_2')
+    c = Coordinator(GRID, Assimilation(X_B, GRID.coords, 3), ids, 2000.0, start_cells=[3, 4, 5],
+                    silence_s=1.0)
+    c.begin_episode(0.0)
+    for d, cell in zip(ids, [3, 4, 5]):
+        c.offer(_obs(d, 0, 0, cell), 0.1)
+    c.close_slot(0.2)
+    c.offer(_obs('drone_0', 0, 1, 13), 0.5)
+    c.heard('drone_2', 1.4)               # still flying
+    assert c.silent(1.5) == ['drone_1']
+    c.mark_lost(c.silent(1.5))
+    assert not c.ready()                  # drone_2 is still awaited
+    c.offer(_obs('drone_2', 0, 1, 15), 1.8)
+    out = c.close_slot(1.9)
+    assert list(out.active) == [True, False, True] and list(c.lost) == [False, True, False]
+    with pytest.raises(RuntimeError, match='before every awaited drone'):
+        c.close_slot(2.0)
+
+
 def test_random_starts_follow_the_seed_like_the_env():
-    a, b = _coord(seed=4), _coord(seed=4)
-    starts = [a.begin_episode(0).start_cells.tolist() for _ in range(3)]
-    assert starts == [b.begin_episode(0).start_cells.tolist() for _ in range(3)]
+    from smog_planner.env import SmogParallelEnv
+    c = _coord(seed=4)
+    env = SmogParallelEnv(n_drones=2)
+    env_starts = []
+    for seed in (4, None, None):
+        env.reset(seed=seed)
+        env_starts.append(env.fleet.cells.tolist())
+    starts = [c.begin_episode(0).start_cells.tolist() for _ in range(3)]
+    assert starts == env_starts
     assert len({tuple(s) for s in starts}) == 3 and all(len(set(s)) == 2 for s in starts)
 
 
@@ -86,3 +139,5 @@ def test_configuration_errors():
         _coord(start_cells=[3, 400])
     with pytest.raises(ValueError, match='silence_s'):
         _coord(silence_s=0)
+    with pytest.raises(ValueError, match='budgets'):
+        Coordinator(GRID, Assimilation(X_B, GRID.coords, 2), IDS, -5.0)

@@ -24,16 +24,16 @@ class DroneNode(Node):
             ('drone_id', ''), ('scenario', ''), ('speed', 5.0), ('hover_s', 5.0),
             ('time_scale', 0.0), ('sensor_noise_std', 0.0), ('seed', 0),
             ('altitude_m', 2.0), ('status_period_s', 0.5)]}
-        if p['time_scale'] < 0:
-            raise ValueError(f"time_scale must be >= 0, got {p['time_scale']}")
+        if not (p['time_scale'] >= 0 and p['status_period_s'] > 0):
+            raise ValueError(f"need time_scale >= 0 and status_period_s > 0, got "
+                             f"{p['time_scale']} and {p['status_period_s']}")
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p['drone_id'])
         self.time_scale, self.altitude = p['time_scale'], p['altitude_m']
         scenario = scenario_from(p['scenario'])
         self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p['speed'],
                              p['hover_s'], p['sensor_noise_std'], p['seed'])
         self.counters = {'flown': 0, 'illegal': 0}
-        self.flight = None  # (start_xy, target_xy, t0) while in the air
-        self.pending = None
+        self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
         self.obs_pub = self.create_publisher(Observation, qos.OBSERVATION, qos.EVENTS)
         self.status_pub = self.create_publisher(DroneStatus, qos.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
@@ -52,15 +52,21 @@ class DroneNode(Node):
         if isinstance(out, Rejection):
             self._count(out, f'episode start {msg.episode}')
             return
-        self.flight = None
+        self.land_flight()
         self.publish_reading(out)
+
+    def land_flight(self):
+        """Forget the flight in progress (a new episode, or arrival) and its timer."""
+        if self.flight is not None:
+            self.destroy_timer(self.flight[3])
+            self.flight = None
 
     def on_waypoint(self, msg: Waypoint):
         if msg.drone_id != self.drone_id:
             self._count(Rejection('invalid', f'waypoint for {msg.drone_id!r}'), 'waypoint')
             return
         if self.flight is not None:
-            self._count(Rejection('future', 'still flying the previous waypoint'), 'waypoint')
+            self._count(Rejection('busy', 'still flying the previous waypoint'), 'waypoint')
             return
         start = (self.core.last.x, self.core.last.y) if self.core.last else None
         out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
@@ -75,14 +81,12 @@ class DroneNode(Node):
         if delay <= 0:
             self.publish_reading(out)
             return
-        self.flight = (start, (out.x, out.y), self.get_clock().now().nanoseconds * 1e-9)
-        self.pending = out
-        self.landing_timer = self.create_timer(delay, self.on_arrival)
+        timer = self.create_timer(delay, lambda: self.on_arrival(out))
+        self.flight = (start, (out.x, out.y), self.get_clock().now().nanoseconds * 1e-9, timer)
 
-    def on_arrival(self):
-        self.destroy_timer(self.landing_timer)
-        self.flight = None
-        self.publish_reading(self.pending)
+    def on_arrival(self, reading: Reading):
+        self.land_flight()
+        self.publish_reading(reading)
 
     def publish_reading(self, r: Reading):
         m = Observation(drone_id=self.drone_id, episode=r.episode, step=r.step, cell=r.cell,
@@ -101,7 +105,7 @@ class DroneNode(Node):
         last = self.core.last
         m.armed = bool(last is not None and not last.landed)
         if self.flight is not None:
-            a, b, t0 = self.flight
+            a, b, t0, _ = self.flight
             elapsed = (now.nanoseconds * 1e-9 - t0) / self.time_scale
             x, y = flight_position(a, b, self.core.speed, elapsed)
         elif last is not None:

@@ -48,7 +48,7 @@ class Sensor:
         return float(y) if np.ndim(y) == 0 else np.array(y)
 
 
-def drone_sensor_seeds(seed: int, n_drones: int) -> list:
-    """One independent noise stream per drone of a mission: drone i of the in-process env
-    and the node flying drone i draw the same numbers."""
-    return np.random.SeedSequence([seed, 0x5E05]).spawn(n_drones)
+def drone_sensor_seeds(seed: int, n_drones: int, episode: int = 0) -> list:
+    """One independent noise stream per drone and episode of a mission: drone i of the
+    in-process env and the node flying drone i draw the same numbers."""
+    return np.random.SeedSequence([seed, 0x5E05, episode]).spawn(n_drones)

@@ -34,7 +34,7 @@ class Reading:
 class Rejection:
     """A waypoint the drone did not fly, and why (logged and counted by the node)."""
 
-    kind: str             # 'duplicate', 'stale', 'future', 'not_started', 'landed', 'invalid'
+    kind: str  # 'duplicate', 'stale', 'future', 'not_started', 'landed', 'invalid', 'busy'
     reason: str
 
 
@@ -46,6 +46,8 @@ class SimDrone:
         self.truth = np.asarray(truth, dtype=np.float64)
         self.speed, self.hover = speed, hover
         self.noise_std, self.seed = noise_std, seed
+        Fleet(grid, [0.0], speed, hover)  # validates speed and hover now, not at the first flight
+        Sensor(self.truth, noise_std)
         self.fleet: Fleet | None = None
         self.episode = -1
         self.step = -1
@@ -60,9 +62,19 @@ class SimDrone:
             return Rejection('duplicate' if episode == self.episode else 'stale',
                              f'episode {episode} already started (current {self.episode})')
         i = ids.index(self.drone_id)
-        self.fleet = Fleet(self.grid, [budgets[i]], self.speed, self.hover)
-        self.fleet.reset([start_cells[i]])
-        self.sensor = Sensor(self.truth, self.noise_std, drone_sensor_seeds(self.seed, len(ids))[i])
+        if not len(ids) == len(start_cells) == len(budgets):
+            return Rejection('invalid', f'episode {episode}: {len(ids)} drones, '
+                                        f'{len(start_cells)} start cells, {len(budgets)} budgets')
+        try:  # the whole fleet's plan, built aside: a bad start leaves the current episode as is
+            fleet = Fleet(self.grid, list(budgets), self.speed, self.hover)
+            fleet.reset(list(start_cells))
+            fleet = Fleet(self.grid, [budgets[i]], self.speed, self.hover)
+            fleet.reset([start_cells[i]])
+        except (ValueError, TypeError) as e:
+            return Rejection('invalid', f'episode {episode}: {e}')
+        self.fleet = fleet
+        seeds = drone_sensor_seeds(self.seed, len(ids), episode)
+        self.sensor = Sensor(self.truth, self.noise_std, seeds[i])
         self.episode, self.step = episode, 0
         return self._report(moved=True, flight_s=0.0)
 

@@ -6,6 +6,7 @@
 import sys
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 
@@ -15,7 +16,7 @@ def run(node_class, args=None) -> None:
     try:
         try:
             node = node_class()
-        except (ValueError, OSError) as e:  # bad parameters, unreadable files: say why, exit 1
+        except (ValueError, OSError, ParameterException) as e:  # bad parameters or files
             print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
             raise SystemExit(1)
         rclpy.spin(node)

@@ -55,6 +55,21 @@ def test_illegal_waypoint_lands_and_says_so():
 def test_noise_streams_match_the_env_per_drone():
     from smog_drone_sim.sensor import Sensor, drone_sensor_seeds
     d = _drone(noise_std=2.0, seed=7)
-    ref = Sensor(TRUTH, 2.0, drone_sensor_seeds(7, 2)[1])
+    ref = Sensor(TRUTH, 2.0, drone_sensor_seeds(7, 2, episode=0)[1])
     assert d.last.ppm == ref.read(10)
     assert d.fly(0, 1, 11, False).ppm == ref.read(11)
+
+
+def test_a_bad_episode_start_is_refused_whole_and_changes_nothing():
+    d = _drone()
+    for cells, budgets in [([0, 999], [1.0, 1.0]), ([0, 5], [-5.0, 1.0]),
+                           ([0, 5], [1.0, float('nan')]), ([0], [1.0, 1.0])]:
+        r = d.start(1, ['drone_0', 'drone_1'], cells, budgets)
+        assert isinstance(r, Rejection) and r.kind == 'invalid', (cells, budgets)
+    assert d.episode == 0 and d.fleet.cells[0] == 10 and d.fly(0, 1, 12, False).cell == 12
+
+
+def test_noise_differs_between_episodes():
+    d = _drone(noise_std=2.0, seed=7)
+    first = d.last.ppm
+    assert d.start(1, ['drone_0', 'drone_1'], [0, 10], [120.0, 160.0]).ppm != first

@@ -40,6 +40,14 @@ launch:
     default: '10.0'
     description: Seconds without news after which the assimilator marks a drone lost
 - arg:
+    name: alpha
+    default: '0.3'
+    description: Background-error slope (sigma = alpha x_b) of BLUE, for the assimilator and greedy_variance
+- arg:
+    name: delta
+    default: '0.014'
+    description: Background-error correlation decay per metre, for the assimilator and greedy_variance
+- arg:
     name: viewers
     default: '0'
     description: Extra global-state subscribers (recorders, viewers) episode 0 waits for
@@ -60,6 +68,8 @@ launch:
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
     - {name: viewers, value: $(var viewers)}
+    - {name: alpha, value: "$(eval 'float($(var alpha))')"}
+    - {name: delta, value: "$(eval 'float($(var delta))')"}
 
 - group:
     if: "$(eval '$(var n_drones) > 0')"
@@ -88,6 +98,8 @@ launch:
         - from: $(find-pkg-share smog_planner)/config/policy.yaml
         - {name: drone_id, value: $(var drone_id)}
         - {name: mode, value: "'$(var mode)'"}
+        - {name: alpha, value: "$(eval 'float($(var alpha))')"}
+        - {name: delta, value: "$(eval 'float($(var delta))')"}
         - {name: checkpoint, value: "'$(var checkpoint)'"}
         - {name: seed, value: $(var seed)}
 

@@ -61,6 +61,7 @@ class SmogParallelEnv(ParallelEnv):
             'action_mask': spaces.Box(0, 1, (self.n_actions,), np.int8)})
         self._act_space = spaces.Discrete(self.n_actions)
         self._np_random, _ = seeding.np_random(None)
+        self.episode = -1
 
     def observation_space(self, agent):
         return self._obs_space
@@ -79,6 +80,8 @@ class SmogParallelEnv(ParallelEnv):
     def reset(self, seed=None, options=None):
         if seed is not None:
             self._np_random, _ = seeding.np_random(seed)
+        # Episodes count from a seeded reset, as the assimilator's do from its start.
+        self.episode = 0 if seed is not None else self.episode + 1
         options = options or {}
         if 'start_cells' in options:
             start = self._check_start(options['start_cells'])
@@ -87,7 +90,7 @@ class SmogParallelEnv(ParallelEnv):
         else:
             start = random_start_cells(self._np_random, self.grid.n, self.config.n_drones)
         self.fleet.reset(start)
-        seeds = drone_sensor_seeds(self.config.seed, self.config.n_drones)
+        seeds = drone_sensor_seeds(self.config.seed, self.config.n_drones, self.episode)
         self.sensors = [Sensor(self.scenario.truth, self.config.sensor_noise, s) for s in seeds]
         self.assimilation.reset()
         self.agents = list(self.possible_agents)

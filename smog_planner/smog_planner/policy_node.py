@@ -6,9 +6,10 @@ computes the team's joint action deterministically from the shared state and kee
 entry, so independent nodes agree (e.g. random navigation never sends two drones to one cell).
 """
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from smog_drone_sim import qos
-from smog_drone_sim.convert import drone_id_from_namespace, map_grid, map_values
+from smog_drone_sim.convert import diagnostics_msg, drone_id_from_namespace, map_grid, map_values
 from smog_drone_sim.spin import run
 from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
 
@@ -38,50 +39,72 @@ class PolicyNode(Node):
         self.episode = -1
         self.observed: dict[int, np.ndarray] = {}
         self.answered = set()
-        self.duplicates = 0
+        self.counters = {}
         self.pub = self.create_publisher(Waypoint, qos.WAYPOINT, qos.EVENTS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
+        self.create_timer(1.0, self.publish_diagnostics)
         self.create_subscription(GlobalState, qos.GLOBAL_STATE, self.on_state, qos.LATEST)
         self.create_subscription(PollutionMap, qos.BACKGROUND, self.on_background, qos.LATEST)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
     def on_background(self, msg: PollutionMap):
-        self.x_b = map_values(msg)
+        try:
+            self.x_b = map_values(msg)
+        except ValueError as e:
+            self._refuse('invalid', f'background map: {e}')
+            return
         if self.waiting is not None:
             self.on_state(self.waiting)
+
+    def _refuse(self, kind: str, reason: str):
+        self.counters[kind] = self.counters.get(kind, 0) + 1
+        log = self.get_logger().debug if kind == 'duplicate' else self.get_logger().warn
+        log(f'global state refused ({kind}): {reason}')
 
     def on_state(self, s: GlobalState):
         if self.mode == 'greedy_variance' and self.x_b is None:
             self.waiting = s
             return
         self.waiting = None
+        if s.episode < self.episode:
+            return self._refuse('stale', f'episode {s.episode}, flying episode {self.episode}')
+        if (s.episode, s.step) in self.answered:
+            return self._refuse('duplicate', f'episode {s.episode} step {s.step}')
+        try:
+            self.answer(s)
+        except (ValueError, IndexError) as e:  # a malformed state: refuse it, never crash
+            self._refuse('invalid', f'episode {s.episode} step {s.step}: {e}')
+
+    def answer(self, s: GlobalState):
         if s.episode != self.episode:
             self.episode, self.observed, self.answered = s.episode, {}, set()
         grid = map_grid(s.analysis)
         cells = grid.cell_of(np.array([p.x for p in s.positions]),
                              np.array([p.y for p in s.positions]))
         active = np.array(s.active, dtype=bool)
-        # Who sensed at step t: the drones still active in state t (landing senses nothing).
-        self.observed.setdefault(s.step, cells[active])
-        if s.done or (s.episode, s.step) in self.answered:
-            self.duplicates += (s.episode, s.step) in self.answered
-            return
         if self.drone_id not in s.drone_ids:
-            self.get_logger().warn(f'{self.drone_id} is not in the global state {list(s.drone_ids)}')
-            return
+            raise ValueError(f'{self.drone_id} is not in the global state {list(s.drone_ids)}')
         i = list(s.drone_ids).index(self.drone_id)
-        if not active[i]:
-            return
-        observed = np.concatenate([self.observed[t] for t in sorted(self.observed)])
         view = view_from_state(grid, s.episode, s.step, cells, np.array(s.budgets), active,
                                map_values(s.analysis), map_values(s.variance), x_b=self.x_b,
-                               observed_cells=observed)
+                               observed_cells=np.concatenate(
+                                   [self.observed.get(t, []) for t in sorted(self.observed)]
+                                   + [cells[active]]).astype(np.int64))
+        # Who sensed at step t: the drones still active in state t (landing senses nothing).
+        self.observed.setdefault(s.step, cells[active])
+        self.answered.add((s.episode, s.step))
+        if s.done or not active[i]:
+            return
         a = int(self.policy.joint_actions(view)[i])
         land = a == grid.n
         w = Waypoint(drone_id=self.drone_id, episode=s.episode, step=s.step + 1,
                      cell=0 if land else a, land=land)
         w.header.stamp, w.header.frame_id = self.get_clock().now().to_msg(), 'map'
         self.pub.publish(w)
-        self.answered.add((s.episode, s.step))
+
+    def publish_diagnostics(self):
+        self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}', self.counters,
+                                              self.get_clock().now().to_msg()))
 
 
 def main(args=None):

@@ -465,10 +465,10 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
             merged.update(value['ros__parameters'])
         return merged
     assert params(specs[0]) == {'n_drones': 2, 'episodes': 1, 'seed': 7, 'silence_s': 10.0,
-                                'viewers': 0}
+                                'viewers': 0, 'alpha': 0.3, 'delta': 0.014}
     assert params(specs[3]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'seed': 7}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance', 'checkpoint': '123',
-                                'seed': 7}
+                                'seed': 7, 'alpha': 0.3, 'delta': 0.014}
     assert specs[3].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
                                  str(smog_prefix / 'share/smog_drone_sim/config/drone.yaml')]
@@ -478,7 +478,7 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
         'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
-        'viewers']
+        'alpha', 'delta', 'viewers']
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 7
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 17
