@@ -54,7 +54,7 @@ from scipy import fft as sfft
 from scipy.linalg import LinAlgError, cho_solve, cholesky, solve_triangular
 from scipy.linalg.blas import dtrmm
 
-__all__ = ['BlueParams', 'BlueResult', 'blue_analysis', 'newest_groups']
+__all__ = ['BlueParams', 'BlueResult', 'blue_analysis', 'factor', 'newest_groups']
 
 _MAX_JITTER = 1e-4
 # Correlations below this are stored as 0: they are nothing next to diag(C) = 1, and their
@@ -520,6 +520,25 @@ def _sweep(corr, obs, sigma, weights, want_s, linv, chunk_elems, method='auto'):
     return P, s, q
 
 
+def factor(C_oo: np.ndarray, noise_base: np.ndarray, jitter: float):
+    """Cholesky of A = C[o, o] + diag(max(noise_base, jitter)) in normalised space, raising
+    the jitter by 100x steps (up to 1e-4) while A is not numerically positive definite.
+
+    noise_base: v0 / (count sigma_o^2) per merged observed cell. Returns (L, noise, jitter
+    used). The one factorisation of H B H^T + R in smog (BLUE and greedy variance).
+    """
+    jit = jitter
+    while True:
+        noise = np.maximum(noise_base, jit)
+        try:
+            return cholesky(C_oo + np.diag(noise), lower=True, check_finite=False), noise, jit
+        except LinAlgError:
+            if jit >= _MAX_JITTER:
+                raise LinAlgError('BLUE: H B H^T + R is not positive definite even with '
+                                  f'jitter {jit:g} (coincident observation points?)') from None
+            jit = min(max(jit * 100.0, 1e-12), _MAX_JITTER)
+
+
 def blue_analysis(x_b, cells, y, coords, alpha, delta, v0=0.0, *,
                   params: BlueParams | None = None, sigma_floor: float | None = None,
                   jitter: float | None = None,
@@ -585,21 +604,7 @@ def blue_analysis(x_b, cells, y, coords, alpha, delta, v0=0.0, *,
         return res
 
     sigma_o = sigma[obs]
-    noise_base = params.v0 / (counts * sigma_o ** 2)
-    A0 = corr.oo(obs)
-    jit = params.jitter
-    while True:
-        noise = np.maximum(noise_base, jit)
-        A = A0 + np.diag(noise)
-        try:
-            chol = cholesky(A, lower=True, check_finite=False)
-            break
-        except LinAlgError:
-            if jit >= _MAX_JITTER:
-                raise LinAlgError('BLUE: H B H^T + R is not positive definite even with '
-                                  f'jitter {jit:g} (coincident observation points?)') from None
-            jit = min(max(jit * 100.0, 1e-12), _MAX_JITTER)
-
+    chol, noise, jit = factor(corr.oo(obs), params.v0 / (counts * sigma_o ** 2), params.jitter)
     d = (ybar - x_b[obs]) / sigma_o
     w = cho_solve((chol, True), d, check_finite=False)
     res = BlueResult(x_a=None, noise=noise, chol=chol, w=w, s=None, jitter_used=jit, **common)

@@ -20,9 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import LinAlgError, cholesky, solve_triangular
+from scipy.linalg import solve_triangular
 
-from smog_assimilator.blue import BlueParams
+from smog_assimilator.blue import BlueParams, factor
 from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.grid import Grid
 from smog_drone_sim.kinematics import Fleet
@@ -38,7 +38,6 @@ POLICY_NAMES = ('random', 'lawnmower', 'greedy_variance', 'greedy')
 
 # Dense n x n posterior covariance: 10^4 cells is already ~0.8 GB per matrix.
 GREEDY_MAX_N = 10_000
-_MAX_JITTER = 1e-4  # same ceiling as blue.py's jitter escalation
 
 
 def _frozen(a, dtype, name, shape=None):
@@ -306,9 +305,9 @@ class GreedyVariance(Policy):
     only on where they were taken: the policy needs x_b (for sigma), not x_a.
 
     Same model as smog_assimilator.blue: B = S C S with S = diag(BlueParams.sigma(x_b)),
-    C = exp(-delta d), observations of one cell merged (noise v0 / count), and in normalised
-    space the noise floored at the relative jitter (raised like blue.py when the Cholesky
-    fails), so a v0 = 0 reading is scored exactly as blue_analysis would assimilate it.
+    C = exp(-delta d), observations of one cell merged (noise v0 / count), factored by
+    blue.factor (the same jittered Cholesky blue_analysis uses), so a v0 = 0 reading is scored
+    exactly as blue_analysis would assimilate it.
     Distances flown do not enter the score (classical greedy); budgets only act through the
     legal-action mask. Ties go to the lowest cell index.
 
@@ -342,19 +341,10 @@ class GreedyVariance(Policy):
         sigma = self.params.sigma(view.x_b)
         cells = np.concatenate([view.observed_cells, np.asarray(extra_cells, np.int64)])
         obs, counts = np.unique(cells, return_counts=True)
-        jit = self.params.jitter
         if obs.size == 0:
-            return C.copy(), sigma, jit
-        base = self.params.v0 / (counts * sigma[obs] ** 2)
-        while True:
-            A = C[np.ix_(obs, obs)] + np.diag(np.maximum(base, jit))
-            try:
-                L = cholesky(A, lower=True, check_finite=False)
-                break
-            except LinAlgError:
-                if jit >= _MAX_JITTER:
-                    raise
-                jit = min(max(jit * 100.0, 1e-12), _MAX_JITTER)
+            return C.copy(), sigma, self.params.jitter
+        L, _, jit = factor(C[np.ix_(obs, obs)], self.params.v0 / (counts * sigma[obs] ** 2),
+                           self.params.jitter)
         W = solve_triangular(L, C[obs], lower=True, check_finite=False)
         return C - W.T @ W, sigma, jit
 
