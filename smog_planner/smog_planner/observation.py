@@ -23,7 +23,9 @@ def obs_dim(n_cells: int, n_drones: int) -> int:
 
 def encode_state(grid: Grid, x_a, positions, budgets) -> np.ndarray:
     """(n + 3N,) float32 global state from the analysis (n,), positions (N, 2), budgets (N,)."""
-    x_a = np.asarray(x_a, dtype=np.float64)
+    # Maps travel as float32 (PollutionMap): round here too, so a policy node and the
+    # in-process env feed the network the very same numbers.
+    x_a = np.asarray(x_a, dtype=np.float32).astype(np.float64)
     top = float(np.max(x_a)) if x_a.size else 0.0
     x0, x1, y0, y1 = grid.extent
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 2)

@@ -338,7 +338,8 @@ class GreedyVariance(Policy):
         if view.x_b is None:
             raise ValueError('GreedyVariance needs the background x_b in the TeamView')
         C = self._correlation(view.grid)
-        sigma = self.params.sigma(view.x_b)
+        # x_b as a policy node receives it (float32), so both paths score the same numbers.
+        sigma = self.params.sigma(np.asarray(view.x_b, dtype=np.float32).astype(np.float64))
         cells = np.concatenate([view.observed_cells, np.asarray(extra_cells, np.int64)])
         obs, counts = np.unique(cells, return_counts=True)
         if obs.size == 0:
