@@ -184,6 +184,10 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
         bad = [
             ('/drone_0/observation', Observation(drone_id='drone_9', episode=0, step=2, ppm=1.0)),
             ('/drone_1/observation', Observation(drone_id='drone_1', episode=0, step=40)),
+            # An awaited drone's reading, refused (not a concentration): the slot must go on
+            # without it (its step is filled in below, just before publishing).
+            ('/drone_0/observation', Observation(drone_id='drone_0', episode=0, cell=99,
+                                                 ppm=-7.0, budget_remaining=1.0)),
             ('/drone_2/waypoint', Waypoint(drone_id='drone_2', episode=0, step=500, cell=7)),
             ('/drone_2/waypoint', Waypoint(drone_id='drone_0', episode=0, step=2, cell=7)),
             ('/smog/episode_start', EpisodeStart(episode=7, drone_ids=['drone_0', 'drone_1',
@@ -202,6 +206,8 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
                 profile = qos.LATEST if topic.startswith('/smog/') else qos.EVENTS
                 pubs[topic] = node.create_publisher(type(msg), topic, profile)
         time.sleep(1.0)  # discovery of the test's publishers
+        awaited = max(s.step for s in observer.get('/smog/global_state')) + 1
+        bad[2][1].step = awaited
         for topic, msg in bad:
             pubs[topic].publish(msg)
         assert mission.wait(180) == 0, mission.output[-4000:]

@@ -125,7 +125,7 @@ class AssimilatorNode(Node):
         if not v.accepted:
             log = self.get_logger().debug if v.kind == 'duplicate' else self.get_logger().warn
             log(f'observation refused ({v.kind}): {v.reason}')
-        elif self.core.ready():
+        if self.core.ready():  # a refused reading of an awaited drone also completes the slot
             self.close_slot()
 
     def check_silence(self):

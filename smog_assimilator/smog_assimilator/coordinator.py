@@ -117,7 +117,7 @@ class Coordinator:
         self.budgets = self.b_max.copy()
         self.active = np.ones(N, dtype=bool)
         self.lost = np.zeros(N, dtype=bool)
-        self._received: dict[int, ObservationIn] = {}
+        self._received: dict[int, ObservationIn | None] = {}  # None: reading refused
         self._heard = np.full(N, now)  # starts the silence clock for everyone
         return EpisodePlan(self.episode, self.drone_ids, start.copy(), self.b_max.copy())
 
