@@ -22,6 +22,12 @@ def run(node_class, args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Seen under load: SIGINT shuts the context down while the executor is taking a
+        # message, and the take fails ("Unable to convert call argument"). That is shutdown;
+        # any RuntimeError while the context is still up is a real error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
