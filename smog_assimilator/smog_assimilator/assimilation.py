@@ -8,7 +8,7 @@ x_a_t from all readings so far, and rewards the slot from x_a_{t-1} and x_a_t.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,7 +65,6 @@ class SlotResult:
     r_minus: np.ndarray
     sensed: np.ndarray
     mae_analysis: float | None = None
-    extra: dict = field(default_factory=dict)
 
 
 class Assimilation:
@@ -127,15 +126,16 @@ class Assimilation:
         if not (sensed.size == cells.size == ppm.size == self.n_drones):
             raise ValueError(f'need {self.n_drones} cells, readings and sensed flags')
         idx = np.flatnonzero(sensed)
-        self._cells.append(cells[idx].astype(np.int64))
-        self._ppm.append(ppm[idx])
-        self._drone.append(idx)
-        all_cells = np.concatenate(self._cells)
-        all_ppm = np.concatenate(self._ppm)
+        # The log takes this step's readings only once BLUE has accepted them.
+        log_cells = self._cells + [cells[idx].astype(np.int64)]
+        log_ppm = self._ppm + [ppm[idx]]
+        log_drone = self._drone + [idx]
+        all_cells = np.concatenate(log_cells)
+        all_ppm = np.concatenate(log_ppm)
 
         # Difference rewards drop each drone's reading of this slot (none if it did not sense).
-        groups = newest_groups(np.concatenate(self._drone),
-                               np.repeat(np.arange(step + 1), [c.size for c in self._cells]),
+        groups = newest_groups(np.concatenate(log_drone),
+                               np.repeat(np.arange(step + 1), [c.size for c in log_cells]),
                                drones=range(self.n_drones), step=step)
         rewarding = step > 0
         need_full = rewarding and self.config.scheme == 'gt_difference'
@@ -159,6 +159,7 @@ class Assimilation:
             else:
                 r_minus = np.full(self.n_drones, team)
             rewards = self._split(team, r_minus, sensed)
+        self._cells, self._ppm, self._drone = log_cells, log_ppm, log_drone
         self.step = step
         self.x_a = x_a
         self.result = SlotResult(step=step, x_a=x_a, variance=res.variance, team_reward=team,

@@ -72,3 +72,12 @@ def test_errors():
     a = Assimilation(X_B, GRID.coords, 3)
     with pytest.raises(ValueError, match='out of order'):
         a.assimilate(1, [0, 1, 2], [1.0, 1.0, 1.0], [True] * 3)
+
+
+def test_a_refused_step_leaves_the_episode_as_it_was():
+    a = Assimilation(X_B, GRID.coords, 3)
+    a.assimilate(0, [0, 1, 2], [1.0, 2.0, 3.0], [True] * 3)
+    with pytest.raises(ValueError):
+        a.assimilate(1, [3, 4, 5], [1.0, float('nan'), 3.0], [True] * 3)
+    assert a.step == 0 and a.observed_cells.tolist() == [0, 1, 2]
+    assert a.assimilate(1, [3, 4, 5], [1.0, 2.0, 3.0], [True] * 3).step == 1
