@@ -16,7 +16,7 @@ setup:
 	@bash tools/setup.sh
 
 demo: setup
-	@$(ENV) python -m smog_planner.demo $(DEMO_ARGS)
+	@$(ENV) python -m smog_bringup.demo $(DEMO_ARGS)
 
 test: setup
 	@$(ENV) bash tools/run_tests.sh
@@ -37,4 +37,4 @@ bench-train: setup
 	@$(ENV) nice python smog_planner/benchmarks/bench_train.py $(BENCH_FLAGS)
 
 bench-ros: setup
-	@$(ENV) nice python smog_planner/benchmarks/bench_ros.py $(BENCH_FLAGS)
+	@$(ENV) nice python smog_bringup/benchmarks/bench_ros.py $(BENCH_FLAGS)

@@ -11,8 +11,6 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
-        ('share/' + package_name + '/launch', glob('launch/*.yaml')),
         ('share/' + package_name + '/scenarios', glob('scenarios/*.*')),
     ],
     install_requires=['setuptools'],
@@ -21,7 +19,9 @@ setup(
     maintainer_email='smog-maintainers@example.org',
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
-    entry_points={'console_scripts': [
+    entry_points={
+        'smog.fields': ['sim = smog_drone_sim.scenario:mission_fields'],
+        'console_scripts': [
         'scenario_stats = smog_drone_sim.scenario_stats:main',
         'drone = smog_drone_sim.drone_node:main',
     ]},

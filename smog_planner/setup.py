@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'smog_planner'
@@ -11,8 +9,6 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
-        ('share/' + package_name + '/launch', glob('launch/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -22,6 +18,5 @@ setup(
     license='Apache-2.0',
     entry_points={'console_scripts': [
         'policy = smog_planner.policy_node:main',
-        'launch = smog_planner.launch_main:main',
     ]},
 )

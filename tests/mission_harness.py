@@ -64,10 +64,10 @@ class Observer:
 
 
 class Mission:
-    """The mission launch file run by smog_planner's launch runner, as a user would run it."""
+    """The mission launch file run by smog_bringup's launch runner, as a user would run it."""
 
     def __init__(self, **arguments):
-        cmd = [sys.executable, '-m', 'smog_planner.launch_main']
+        cmd = [sys.executable, '-m', 'smog_bringup.launch_main']
         # The observer subscribes to the global state: episode 0 waits for it too.
         cmd += [f'{k}:={v}' for k, v in {'viewers': 1, **arguments}.items()]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -21,7 +21,7 @@ TOPICS = {'/smog/global_state', '/smog/rewards', '/smog/episode_start', '/smog/a
 def _demo(out, *extra, timeout=300):
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)             # the demo picks a private one
-    return subprocess.run([sys.executable, '-m', 'smog_planner.demo', '--mode', 'random',
+    return subprocess.run([sys.executable, '-m', 'smog_bringup.demo', '--mode', 'random',
                            '--out', str(out), *extra], capture_output=True, text=True,
                           timeout=timeout, env=env)
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mission_harness import Mission, Observer
-from smog_drone_sim.convert import map_values
+from smog_common.convert import map_values
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import make_policy, view_from_env
 
@@ -154,7 +154,7 @@ def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
 
 
 def test_episodes_follow_each_other_with_fresh_random_starts(observer):
-    from smog_assimilator.mission import random_start_cells
+    from smog_common.mission import random_start_cells
     mission = Mission(n_drones=N, mode='lawnmower', seed=8, episodes=2)
     try:
         assert mission.wait(180) == 0, mission.output[-4000:]
@@ -174,7 +174,7 @@ def test_episodes_follow_each_other_with_fresh_random_starts(observer):
 
 def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
     from geometry_msgs.msg import Point
-    from smog_drone_sim import qos
+    from smog_common import qos
     from smog_msgs.msg import EpisodeStart, GlobalState, Observation, PollutionMap, Waypoint
     node = observer.node
     mission = Mission(n_drones=N, mode='greedy_variance', time_scale=0.05, seed=2)

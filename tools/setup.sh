@@ -58,7 +58,7 @@ fi
 # shellcheck source=../setup.bash
 SMOG_SETUP_QUIET=1 source "$ROOT/setup.bash" --no-overlay
 # Python sources are symlink-installed, so only build inputs trigger a rebuild.
-src_sum=$(cd "$ROOT" && find smog_msgs smog_drone_sim smog_assimilator smog_planner \
+src_sum=$(cd "$ROOT" && find smog_msgs smog_common smog_drone_sim smog_assimilator smog_planner smog_bringup \
   \( -name __pycache__ -o -name '*.egg-info' \) -prune -o -type f \
   \( -name package.xml -o -name setup.py -o -name setup.cfg -o -name CMakeLists.txt \
      -o -name '*.msg' -o -path '*/config/*' -o -path '*/launch/*' -o -path '*/resource/*' \) \

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smog_common.mission import MissionConfig
+
 from . import credit
 from .blue import BlueParams, blue_analysis, newest_groups
 from .credit import BIASES
@@ -43,6 +45,10 @@ class AssimilationConfig:
         if self.bias not in BIASES:
             raise ValueError(f'bias must be one of {BIASES}, got {self.bias!r}')
         BlueParams(alpha=self.alpha, delta=self.delta, v0=self.v0)  # validates the numbers
+
+    @classmethod
+    def from_mission(cls, m: MissionConfig) -> 'AssimilationConfig':
+        return cls(alpha=m.alpha, delta=m.delta, v0=m.v0, bias=m.bias, scheme=m.scheme)
 
     @property
     def ground_truth(self) -> bool:

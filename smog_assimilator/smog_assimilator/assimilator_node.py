@@ -10,16 +10,15 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from smog_drone_sim import qos
-from smog_drone_sim.convert import diagnostics_msg, map_msg, points
-from smog_drone_sim.plume import scenario_from
-from smog_drone_sim.spin import run
+from smog_common import qos, topics
+from smog_common.convert import diagnostics_msg, map_msg, points
+from smog_common.mission import MissionConfig, drone_ids, fields_provider
+from smog_common.spin import run
 from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation, PollutionMap,
                            RewardSplit)
 
-from .assimilation import Assimilation
+from .assimilation import Assimilation, AssimilationConfig
 from .coordinator import Coordinator, ObservationIn
-from .mission import MissionConfig, drone_ids, mission_background
 
 
 class AssimilatorNode(Node):
@@ -28,7 +27,8 @@ class AssimilatorNode(Node):
         d = MissionConfig()
         p = {name: self.declare_parameter(name, default).value for name, default in [
             ('n_drones', d.n_drones), ('budgets', [float(d.budgets)]), ('episodes', 1),
-            ('seed', d.seed), ('start_cells', [-1]), ('scenario', ''), ('background', ''),
+            ('seed', d.seed), ('start_cells', [-1]), ('fields', 'sim'), ('scenario', ''),
+            ('background', ''),
             ('alpha', d.alpha), ('delta', d.delta), ('bias', d.bias), ('K', d.K),
             ('v0', d.v0), ('scheme', d.scheme), ('silence_s', 10.0), ('altitude_m', 2.0),
             ('diagnostics_period_s', 1.0), ('linger_s', 1.0), ('summary_path', ''),
@@ -37,16 +37,18 @@ class AssimilatorNode(Node):
         self.config = MissionConfig(n_drones=p['n_drones'], budgets=budgets, alpha=p['alpha'],
                                     delta=p['delta'], bias=p['bias'], K=p['K'], v0=p['v0'],
                                     scheme=p['scheme'], seed=p['seed'])
-        self.scenario = scenario_from(p['scenario'])
-        self.grid = self.scenario.grid
-        # A real mission's background is a dispersion-model run (a field file); without one
-        # it is made from the scenario's truth exactly as the in-process env makes it.
-        x_b = (mission_background(self.scenario, self.config) if not p['background']
-               else scenario_from(p['background']).truth)
-        truth = self.scenario.truth if self.config.assimilation_config().ground_truth else None
+        # x_b is a dispersion-model run; the provider (default: the simulator's) gives it and,
+        # in simulation, the truth.
+        fields = fields_provider(p['fields'])(self.config, p['scenario'], p['background'])
+        self.grid, x_b = fields.grid, fields.x_b
+        assimilation_config = AssimilationConfig.from_mission(self.config)
+        truth = fields.truth if assimilation_config.ground_truth else None
+        if assimilation_config.ground_truth and truth is None:
+            raise ValueError(f'scheme {self.config.scheme} needs the truth; fields provider '
+                             f"{p['fields']!r} gives none")
         self.ids = drone_ids(self.config.n_drones)
         assimilation = Assimilation(x_b, self.grid.coords, self.config.n_drones,
-                                    self.config.assimilation_config(), truth=truth)
+                                    assimilation_config, truth=truth)
         start = None if list(p['start_cells']) == [-1] else list(p['start_cells'])
         self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
                                 start_cells=start, seed=p['seed'], silence_s=p['silence_s'])
@@ -54,17 +56,17 @@ class AssimilatorNode(Node):
         self.summary_path = p['summary_path']
         self.summaries = []
 
-        self.start_pub = self.create_publisher(EpisodeStart, qos.EPISODE_START, qos.LATEST)
-        self.state_pub = self.create_publisher(GlobalState, qos.GLOBAL_STATE, qos.LATEST)
-        self.reward_pub = self.create_publisher(RewardSplit, qos.REWARDS, qos.EVENTS)
-        self.analysis_pub = self.create_publisher(PollutionMap, qos.ANALYSIS, qos.LATEST)
-        self.variance_pub = self.create_publisher(PollutionMap, qos.VARIANCE, qos.LATEST)
-        self.background_pub = self.create_publisher(PollutionMap, qos.BACKGROUND, qos.LATEST)
+        self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
+        self.state_pub = self.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.LATEST)
+        self.reward_pub = self.create_publisher(RewardSplit, topics.REWARDS, qos.EVENTS)
+        self.analysis_pub = self.create_publisher(PollutionMap, topics.ANALYSIS, qos.LATEST)
+        self.variance_pub = self.create_publisher(PollutionMap, topics.VARIANCE, qos.LATEST)
+        self.background_pub = self.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
-            self.create_subscription(Observation, f'/{drone}/{qos.OBSERVATION}',
+            self.create_subscription(Observation, f'/{drone}/{topics.OBSERVATION}',
                                      lambda m, d=drone: self.on_observation(m, d), qos.EVENTS)
-            self.create_subscription(DroneStatus, f'/{drone}/{qos.DRONE_STATUS}',
+            self.create_subscription(DroneStatus, f'/{drone}/{topics.DRONE_STATUS}',
                                      self.on_status, qos.STATUS)
         self.background_pub.publish(map_msg(self.grid, x_b, self._stamp(), z=self.altitude))
         self.create_timer(0.05, self.check_silence)
@@ -117,7 +119,7 @@ class AssimilatorNode(Node):
         if msg.drone_id != topic_drone:
             self.core.counters['invalid'] += 1
             self.get_logger().warn(f'observation refused (invalid): {msg.drone_id!r} '
-                                   f'on /{topic_drone}/{qos.OBSERVATION}')
+                                   f'on /{topic_drone}/{topics.OBSERVATION}')
             return
         v = self.core.offer(ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell,
                                           msg.ppm, msg.budget_remaining, msg.landed),

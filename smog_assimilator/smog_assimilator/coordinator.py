@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 
 from .assimilation import Assimilation, SlotResult
-from .mission import random_start_cells
+from smog_common.mission import random_start_cells
 
 # A reading above 100 % by volume is not a concentration (and would overflow the maps).
 MAX_PPM = 1e6

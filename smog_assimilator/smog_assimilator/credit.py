@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from smog_drone_sim.background import BIAS_MODES
+from smog_common.mission import BIAS_MODES
 
 __all__ = ['BIASES', 'team_reward', 'team_reward_from_means', 'equal_split',
            'difference_contributions', 'difference_rewards', 'gt_team_reward',

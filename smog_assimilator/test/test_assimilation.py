@@ -5,7 +5,7 @@ import pytest
 from smog_assimilator import credit
 from smog_assimilator.assimilation import Assimilation, AssimilationConfig
 from smog_assimilator.blue import blue_analysis
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 
 GRID = Grid(6, 5, 50.0)
 RNG = np.random.default_rng(4)

@@ -6,7 +6,7 @@ import pytest
 
 from smog_assimilator.assimilation import Assimilation
 from smog_assimilator.coordinator import Coordinator, ObservationIn
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 
 GRID = Grid(10, 10, 50.0)
 X_B = np.linspace(1.0, 40.0, GRID.n)

@@ -33,7 +33,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import cholesky
 
-from .grid import Grid
+from smog_common.grid import Grid
+from smog_common.mission import BIAS_MODES, DEFAULT_DELTA, MissionConfig
 
 __all__ = [
     'BackgroundParams', 'BIAS_MODES', 'DEFAULT_DELTA', 'DENSE_MAX_N', 'PAPER_INITIAL_MAE',
@@ -41,8 +42,6 @@ __all__ = [
     'initial_mae',
 ]
 
-BIAS_MODES = ('over', 'under', 'none')
-DEFAULT_DELTA = 0.014  # 1/m: exp(-0.014 * 50) = 0.497
 # Dense Cholesky of the n x n correlation up to here (4000^2 doubles = 128 MB, ~1 s);
 # above it the regular-grid FFT (circulant embedding) sampler is used.
 DENSE_MAX_N = 4000

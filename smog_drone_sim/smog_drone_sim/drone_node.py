@@ -9,12 +9,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
-from . import qos
-from .convert import diagnostics_msg, drone_id_from_namespace
+from smog_common import qos, topics
+from smog_common.convert import diagnostics_msg, drone_id_from_namespace
 from .kinematics import flight_position
 from .plume import scenario_from
 from .simdrone import Reading, Rejection, SimDrone
-from .spin import run
+from smog_common.spin import run
 
 
 class DroneNode(Node):
@@ -34,11 +34,11 @@ class DroneNode(Node):
                              p['hover_s'], p['sensor_noise_std'], p['seed'])
         self.counters = {'flown': 0, 'illegal': 0}
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
-        self.obs_pub = self.create_publisher(Observation, qos.OBSERVATION, qos.EVENTS)
-        self.status_pub = self.create_publisher(DroneStatus, qos.DRONE_STATUS, qos.STATUS)
+        self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
+        self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-        self.create_subscription(EpisodeStart, qos.EPISODE_START, self.on_start, qos.LATEST)
-        self.create_subscription(Waypoint, qos.WAYPOINT, self.on_waypoint, qos.EVENTS)
+        self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
+        self.create_subscription(Waypoint, topics.WAYPOINT, self.on_waypoint, qos.EVENTS)
         self.create_timer(p['status_period_s'], self.publish_status)
         self.get_logger().info(f'{self.drone_id} ready (time_scale {self.time_scale})')
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import Grid
+from smog_common.grid import Grid
 
 __all__ = ['LAND', 'Fleet', 'StepResult', 'flight_position']
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .grid import Grid
+from smog_common.grid import Grid
 
 __all__ = [
     'Source', 'Wind', 'Stability', 'Scenario', 'plume_concentration', 'plume_scenario',

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 from smog_drone_sim.kinematics import LAND, Fleet, flight_position
 
 G = Grid()

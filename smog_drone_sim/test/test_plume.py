@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 from smog_drone_sim.plume import (CSV_HEADER, PPM_PER_G_M3_PROPYLENE, Scenario, Source,
                                   Stability, Wind, fft07_surrogate, load_field,
                                   plume_concentration, plume_scenario, save_field)

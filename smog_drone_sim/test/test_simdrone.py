@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 from smog_drone_sim.simdrone import Reading, Rejection, SimDrone
 
 GRID = Grid(10, 10, 50.0)

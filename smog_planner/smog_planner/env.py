@@ -18,11 +18,11 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from smog_assimilator.assimilation import Assimilation
-from smog_assimilator.mission import (MissionConfig, drone_ids, mission_background,
-                                      random_start_cells)
+from smog_assimilator.assimilation import Assimilation, AssimilationConfig
+from smog_common.mission import MissionConfig, drone_ids, random_start_cells
 from smog_drone_sim.kinematics import LAND, Fleet
 from smog_drone_sim.plume import Scenario, fft07_surrogate
+from smog_drone_sim.scenario import mission_background
 from smog_drone_sim.sensor import Sensor, drone_sensor_seeds
 
 from .observation import encode_observations, encode_state, obs_dim
@@ -50,7 +50,7 @@ class SmogParallelEnv(ParallelEnv):
         self.fleet = Fleet(self.grid, self.config.budget_array(), self.config.speed,
                            self.config.hover)
         self.assimilation = Assimilation(self.x_b, self.grid.coords, N,
-                                         self.config.assimilation_config(),
+                                         AssimilationConfig.from_mission(self.config),
                                          truth=self.scenario.truth)
         self.possible_agents = drone_ids(N)
         self.agents = []

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 
 BUDGET_SCALE_M = 1000.0
 

@@ -8,12 +8,12 @@ entry, so independent nodes agree (e.g. random navigation never sends two drones
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from smog_drone_sim import qos
-from smog_drone_sim.convert import diagnostics_msg, drone_id_from_namespace, map_grid, map_values
-from smog_drone_sim.spin import run
+from smog_common import qos, topics
+from smog_common.convert import diagnostics_msg, drone_id_from_namespace, map_grid, map_values
+from smog_common.spin import run
 from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
 
-from smog_assimilator.mission import MissionConfig
+from smog_common.mission import MissionConfig
 
 from .policies import make_policy, view_from_state
 
@@ -40,11 +40,11 @@ class PolicyNode(Node):
         self.observed: dict[int, np.ndarray] = {}
         self.answered = set()
         self.counters = {}
-        self.pub = self.create_publisher(Waypoint, qos.WAYPOINT, qos.EVENTS)
+        self.pub = self.create_publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_timer(1.0, self.publish_diagnostics)
-        self.create_subscription(GlobalState, qos.GLOBAL_STATE, self.on_state, qos.LATEST)
-        self.create_subscription(PollutionMap, qos.BACKGROUND, self.on_background, qos.LATEST)
+        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.LATEST)
+        self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background, qos.LATEST)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
     def on_background(self, msg: PollutionMap):

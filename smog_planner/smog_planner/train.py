@@ -90,7 +90,7 @@ import torch
 
 from smog_assimilator.assimilation import SCHEMES, BIASES
 from smog_assimilator.blue import BlueParams
-from smog_assimilator.mission import MissionConfig
+from smog_common.mission import MissionConfig
 
 from .c51 import BatchedC51, C51Config, CheckpointError, support_bounds
 from .env import SmogParallelEnv

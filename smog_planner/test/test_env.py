@@ -4,7 +4,7 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from smog_assimilator.assimilation import Assimilation
+from smog_assimilator.assimilation import Assimilation, AssimilationConfig
 from smog_drone_sim.kinematics import Fleet
 from smog_planner.env import MissionConfig, SmogParallelEnv
 
@@ -77,7 +77,7 @@ def test_rewards_are_the_core_assimilation():
     log = _random_episode(env, 7)
     fleet = Fleet(env.grid, env.config.budget_array())
     fleet.reset([0, 55, 99])
-    core = Assimilation(env.x_b, env.grid.coords, 3, env.config.assimilation_config(),
+    core = Assimilation(env.x_b, env.grid.coords, 3, AssimilationConfig.from_mission(env.config),
                         truth=env.scenario.truth)
     truth = env.scenario.truth
     core.assimilate(0, fleet.cells, truth[fleet.cells], np.ones(3, bool))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from smog_assimilator.blue import blue_analysis
-from smog_drone_sim.grid import Grid
+from smog_common.grid import Grid
 from smog_drone_sim.kinematics import LAND, Fleet
 from smog_planner.c51 import BatchedC51
 from smog_planner.env import SmogParallelEnv

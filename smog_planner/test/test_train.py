@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from smog_assimilator.blue import BlueParams
-from smog_assimilator.mission import MissionConfig
+from smog_common.mission import MissionConfig
 from smog_planner.c51 import BatchedC51, CheckpointError, support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode

@@ -7,6 +7,7 @@ assimilator:
     seed: 0                 # background seed and random start cells
     start_cells: [-1]       # [-1] = random distinct cells per episode; else one cell per drone
     scenario: ""            # "" = FFT07 trial-28 surrogate; else a field file (truth)
+    fields: sim             # provider of x_b (and the truth): the simulator; a plugin name (entry point smog.fields)
     background: ""          # "" = made from the scenario's truth (alpha, delta, bias, K, seed); else a field file
     alpha: 0.3              # background-error std slope: sigma = alpha * x_b
     delta: 0.014            # 1/m, error correlation exp(-delta d): 0.50 between 50 m neighbours

@@ -319,22 +319,22 @@ def record_qos(publisher_qos, depth: int = 1000):
 def mission_topics(n_drones: int) -> list[tuple]:
     """(topic, type, publisher QoS) of every mission topic, for drones drone_0..n-1."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from smog_drone_sim import qos
+    from smog_common import qos, topics
     from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation,
                                PollutionMap, RewardSplit, Waypoint)
-    topics = [(qos.EPISODE_START, EpisodeStart, qos.LATEST),
-              (qos.GLOBAL_STATE, GlobalState, qos.LATEST),
-              (qos.REWARDS, RewardSplit, qos.EVENTS),
-              (qos.ANALYSIS, PollutionMap, qos.LATEST),
-              (qos.VARIANCE, PollutionMap, qos.LATEST),
-              (qos.BACKGROUND, PollutionMap, qos.LATEST),
+    found = [(topics.EPISODE_START, EpisodeStart, qos.LATEST),
+              (topics.GLOBAL_STATE, GlobalState, qos.LATEST),
+              (topics.REWARDS, RewardSplit, qos.EVENTS),
+              (topics.ANALYSIS, PollutionMap, qos.LATEST),
+              (topics.VARIANCE, PollutionMap, qos.LATEST),
+              (topics.BACKGROUND, PollutionMap, qos.LATEST),
               ('/diagnostics', DiagnosticArray, qos.STATUS)]
     for i in range(n_drones):
         ns = f'/drone_{i}'
-        topics += [(f'{ns}/{qos.WAYPOINT}', Waypoint, qos.EVENTS),
-                   (f'{ns}/{qos.OBSERVATION}', Observation, qos.EVENTS),
-                   (f'{ns}/{qos.DRONE_STATUS}', DroneStatus, qos.STATUS)]
-    return topics
+        found += [(f'{ns}/{topics.WAYPOINT}', Waypoint, qos.EVENTS),
+                   (f'{ns}/{topics.OBSERVATION}', Observation, qos.EVENTS),
+                   (f'{ns}/{topics.DRONE_STATUS}', DroneStatus, qos.STATUS)]
+    return found
 
 
 class Recorder(Node):

@@ -1,6 +1,6 @@
 """smog demo (`make demo`): the 3-drone mission over ROS 2, recorded, summarised and drawn.
 
-    python -m smog_planner.demo [--mode greedy_variance] [--episodes 1] [--seed 0] [--out out/demo]
+    python -m smog_bringup.demo [--mode greedy_variance] [--episodes 1] [--seed 0] [--out out/demo]
 
 Runs the mission launch file once through smog's launch runner (a subprocess; its prefixed
 output is streamed here) while an in-process rclpy Recorder writes every mission topic to
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .policies import POLICY_NAMES
+from smog_planner.policies import POLICY_NAMES
 
 PREFIX = 'smog demo:'
 
@@ -91,7 +91,7 @@ class Runner:
     """The launch runner as a subprocess in its own session; its output streamed and kept."""
 
     def __init__(self, arguments: dict, quiet: bool, stream=sys.stdout):
-        cmd = [sys.executable, '-m', 'smog_planner.launch_main']
+        cmd = [sys.executable, '-m', 'smog_bringup.launch_main']
         cmd += [f'{k}:={v}' for k, v in arguments.items()]
         self.cmd = cmd
         self.tail = collections.deque(maxlen=60)
@@ -327,7 +327,7 @@ def mission_parameters() -> dict:
     n_drones, episodes and seed), from its installed parameters file."""
     import yaml
     from ament_index_python.packages import get_package_share_directory
-    path = os.path.join(get_package_share_directory('smog_assimilator'), 'config',
+    path = os.path.join(get_package_share_directory('smog_bringup'), 'config',
                         'assimilator.yaml')
     with open(path) as f:
         p = yaml.safe_load(f)['assimilator']['ros__parameters']
@@ -341,7 +341,7 @@ def _path_length(xy: np.ndarray) -> float:
 
 def summarize_episode(ep: Episode, truth: np.ndarray, x_b: np.ndarray, params: dict,
                       seed: int) -> dict:
-    from smog_drone_sim.convert import map_values
+    from smog_common.convert import map_values
     steps = sorted(ep.states)
     final = ep.states[steps[-1]]
     ids = list(final.drone_ids)
@@ -435,7 +435,7 @@ def plot_maps(path, grid, truth, x_b, final_state, summary, mission: dict):
     import matplotlib.pyplot as plt
     from matplotlib.colors import PowerNorm, SymLogNorm
 
-    from smog_drone_sim.convert import map_values
+    from smog_common.convert import map_values
     x_a = map_values(final_state.analysis)
     var = map_values(final_state.variance)
     ids = list(final_state.drone_ids)
@@ -556,7 +556,7 @@ def run(args) -> int:
 
     run_facts = fly(args, files['recording'], args.drones)
 
-    from smog_drone_sim.convert import map_grid, map_values
+    from smog_common.convert import map_grid, map_values
     from smog_drone_sim.plume import scenario_from
     params = mission_parameters()
     scenario = scenario_from(params['scenario'] or '')

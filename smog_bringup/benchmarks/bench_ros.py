@@ -1,7 +1,7 @@
 """bench-ros: slots per second of the mission over ROS 2 (Fast DDS, loopback) against the
 in-process env on the same episodes, measured in one run.
 
-    python smog_planner/benchmarks/bench_ros.py [--episodes 5] [--n-drones 3] [--quick]
+    python smog_bringup/benchmarks/bench_ros.py [--episodes 5] [--n-drones 3] [--quick]
 
 The ROS side is the real mission (launch runner, one process per node, drones as fast as
 possible, random navigation); slots/s counts global states from the first to the last
@@ -38,7 +38,7 @@ def ros_run(n_drones, episodes, seed):
     threading.Thread(target=ex.spin, daemon=True).start()
     t0 = time.perf_counter()
     runner = subprocess.run(
-        [sys.executable, '-m', 'smog_planner.launch_main', f'n_drones:={n_drones}',
+        [sys.executable, '-m', 'smog_bringup.launch_main', f'n_drones:={n_drones}',
          'mode:=random', f'episodes:={episodes}', f'seed:={seed}', 'viewers:=1'],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
     wall = time.perf_counter() - t0

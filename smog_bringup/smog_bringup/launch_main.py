@@ -2,7 +2,7 @@
 
     mission_launch [FILE | PKG FILE] [name:=value ...] [--dry-run] [--show-args]
 
-With no FILE, runs smog_planner's installed mission.launch.yaml. PKG FILE finds FILE in the
+With no FILE, runs smog_bringup's installed mission.launch.yaml. PKG FILE finds FILE in the
 package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
 (0 clean, 1 a process failed), or 2 when the file or its arguments are wrong.
 """
@@ -11,9 +11,9 @@ import argparse
 import os
 import sys
 
-from smog_planner import launcher
+from smog_bringup import launcher
 
-DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_planner', 'mission.launch.yaml'
+DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_bringup', 'mission.launch.yaml'
 
 
 def _find_in_share(package: str, file_name: str) -> str:
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         prog='mission_launch', description='Run a ROS 2 YAML launch file (a subset of '
         "'ros2 launch', for machines without it).")
     parser.add_argument('words', nargs='*', metavar='FILE | PKG FILE | name:=value',
-                        help='the launch file (default: smog_planner mission.launch.yaml) '
+                        help='the launch file (default: smog_bringup mission.launch.yaml) '
                         'and launch arguments')
     parser.add_argument('--dry-run', action='store_true',
                         help='print the resolved command lines instead of starting them')

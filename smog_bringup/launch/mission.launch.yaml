@@ -1,8 +1,8 @@
 # smog mission: the assimilator, and per drone a simulator and a policy.
 #
 # A standard ROS 2 Jazzy YAML launch file; the same file runs with
-#   ros2 launch smog_planner mission.launch.yaml n_drones:=4     (a full ROS 2 install)
-#   python -m smog_planner.launch_main n_drones:=4                (here: smog_planner/launcher.py)
+#   ros2 launch smog_bringup mission.launch.yaml n_drones:=4     (a full ROS 2 install)
+#   python -m smog_bringup.launch_main n_drones:=4                (here: smog_bringup/launcher.py)
 # Add --show-args to list the arguments, or (ours only) --dry-run for the command lines.
 #
 # Jazzy's launch has no loop action (for/for_each came after Jazzy), so each drone is a group
@@ -62,7 +62,7 @@ launch:
     output: screen
     on_exit: shutdown    # ROS 2's "required": the mission ends when the assimilator does
     param:
-    - from: $(find-pkg-share smog_assimilator)/config/assimilator.yaml
+    - from: $(find-pkg-share smog_bringup)/config/assimilator.yaml
     - {name: n_drones, value: $(var n_drones)}
     - {name: episodes, value: $(var episodes)}
     - {name: seed, value: $(var seed)}
@@ -83,7 +83,7 @@ launch:
         exec_name: $(var drone_id)_sim
         output: screen
         param:
-        - from: $(find-pkg-share smog_drone_sim)/config/drone.yaml
+        - from: $(find-pkg-share smog_bringup)/config/drone.yaml
         - {name: drone_id, value: $(var drone_id)}
         - {name: time_scale, value: "$(eval 'float($(var time_scale))')"}
         - {name: seed, value: $(var seed)}
@@ -95,7 +95,7 @@ launch:
         exec_name: $(var drone_id)_policy
         output: screen
         param:
-        - from: $(find-pkg-share smog_planner)/config/policy.yaml
+        - from: $(find-pkg-share smog_bringup)/config/policy.yaml
         - {name: drone_id, value: $(var drone_id)}
         - {name: mode, value: "'$(var mode)'"}
         - {name: alpha, value: "$(eval 'float($(var alpha))')"}

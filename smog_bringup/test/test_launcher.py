@@ -1,4 +1,4 @@
-"""Tests of the YAML launch runner (smog_planner.launcher, smog_planner.launch_main).
+"""Tests of the YAML launch runner (smog_bringup.launcher, smog_bringup.launch_main).
 
 Resolution is checked against what launch/launch_ros (Jazzy) would build; supervision with
 tiny Python executables in a fake ament prefix under tmp_path.
@@ -16,8 +16,8 @@ import time
 import pytest
 import yaml
 
-from smog_planner import launch_main
-from smog_planner.launcher import LaunchDescription, LaunchError, format_specs, run
+from smog_bringup import launch_main
+from smog_bringup.launcher import LaunchDescription, LaunchError, format_specs, run
 
 MISSION = pathlib.Path(__file__).resolve().parents[1] / 'launch' / 'mission.launch.yaml'
 
@@ -429,16 +429,18 @@ def test_cli_show_args_and_dry_run(prefix, launch_file, capsys):
 
 @pytest.fixture
 def smog_prefix(tmp_path, monkeypatch):
-    """A prefix with the three smog packages' executables and config files."""
+    """A prefix with the smog nodes' executables and smog_bringup's config files."""
     root = tmp_path / 'smog'
-    for pkg, exe, config in (('smog_assimilator', 'assimilator', 'assimilator.yaml'),
-                             ('smog_drone_sim', 'drone', 'drone.yaml'),
-                             ('smog_planner', 'policy', 'policy.yaml')):
+    for pkg in ('smog_assimilator', 'smog_drone_sim', 'smog_planner', 'smog_bringup'):
         marker = root / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.write_text('')
-        (root / 'share' / pkg / 'config').mkdir(parents=True)
-        (root / 'share' / pkg / 'config' / config).write_text('/**:\n  ros__parameters: {}\n')
+    (root / 'share' / 'smog_bringup' / 'config').mkdir(parents=True)
+    for config in ('assimilator.yaml', 'drone.yaml', 'policy.yaml'):
+        (root / 'share' / 'smog_bringup' / 'config' / config).write_text(
+            '/**:\n  ros__parameters: {}\n')
+    for pkg, exe in (('smog_assimilator', 'assimilator'), ('smog_drone_sim', 'drone'),
+                     ('smog_planner', 'policy')):
         (root / 'lib' / pkg).mkdir(parents=True)
         (root / 'lib' / pkg / exe).write_text('#!/bin/sh\n')
         (root / 'lib' / pkg / exe).chmod(0o755)
@@ -471,7 +473,7 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'seed': 7, 'alpha': 0.3, 'delta': 0.014}
     assert specs[3].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
-                                 str(smog_prefix / 'share/smog_drone_sim/config/drone.yaml')]
+                                 str(smog_prefix / 'share/smog_bringup/config/drone.yaml')]
 
 
 def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
@@ -497,7 +499,7 @@ def node(exe, **attrs):
 def test_sigint_reaches_every_child_and_the_runner_exits_0(prefix, launch_file):
     path = launch_file('launch:\n' + node('talker') + '\n' + node('talker', exec_name='second')
                        + '\n')
-    runner = subprocess.Popen([sys.executable, '-m', 'smog_planner.launch_main', path],
+    runner = subprocess.Popen([sys.executable, '-m', 'smog_bringup.launch_main', path],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     seen = []
     while not {'[talker-1] ready', '[second-2] ready'} <= set(seen):
@@ -518,7 +520,7 @@ def test_sigint_reaches_every_child_and_the_runner_exits_0(prefix, launch_file):
 def test_children_do_not_outlive_a_killed_runner(prefix, launch_file):
     # The children are in sessions of their own; SIGKILL of the runner must still end them.
     path = launch_file('launch:\n' + node('talker') + '\n')
-    runner = subprocess.Popen([sys.executable, '-m', 'smog_planner.launch_main', path],
+    runner = subprocess.Popen([sys.executable, '-m', 'smog_bringup.launch_main', path],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert runner.stdout.readline() == '[talker-1] ready\n'
     pid = int(next(line for line in iter(runner.stderr.readline, '')

@@ -1,4 +1,5 @@
-"""QoS of the mission topics, in one place so that every publisher and subscriber match.
+"""QoS of the mission topics (names in topics.py), in one place so that every publisher and
+subscriber match.
 
 Everything on the slot protocol is reliable and transient_local: a node that starts late, or
 whose discovery has not finished when a message goes out, still gets it (keys make the
@@ -16,14 +17,3 @@ EVENTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
 STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
-
-GLOBAL_STATE = '/smog/global_state'
-REWARDS = '/smog/rewards'
-EPISODE_START = '/smog/episode_start'
-ANALYSIS = '/smog/analysis'
-VARIANCE = '/smog/variance'
-BACKGROUND = '/smog/background'
-# Per drone, relative to its namespace /drone_<i>:
-WAYPOINT = 'waypoint'
-OBSERVATION = 'observation'
-DRONE_STATUS = 'status'

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from smog_msgs.msg import GlobalState, Observation, PollutionMap
 
-from smog_planner.recorder import (DELIMITER, McapRecorder, message_definition, read_messages,
+from smog_bringup.recorder import (DELIMITER, McapRecorder, message_definition, read_messages,
                                    type_hash, type_name)
 
 SEC = 1_000_000_000
@@ -168,7 +168,7 @@ def test_schema_text_of_a_nested_type_is_rosbag2s():
 
 
 def test_channel_metadata_and_errors(tmp_path):
-    from smog_drone_sim import qos
+    from smog_common import qos
     path = tmp_path / 'meta.mcap'
     rec = McapRecorder(path, compression='zstd')
     rec.add_topic('/smog/global_state', GlobalState, [qos.LATEST])
@@ -197,9 +197,9 @@ def test_recorder_node_records_live_and_latched_messages(tmp_path, monkeypatch):
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from smog_drone_sim import qos
+    from smog_common import qos
 
-    from smog_planner.recorder import Recorder
+    from smog_bringup.recorder import Recorder
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = Context()

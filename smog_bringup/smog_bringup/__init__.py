@@ -1,0 +1,1 @@
+"""smog_bringup."""
