@@ -3,13 +3,14 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup demo test lock clean bench-blue bench-train bench-ros
+.PHONY: help setup demo test lock clean params bench-blue bench-train bench-ros
 
 help:
 	@echo "make demo   - fly the 3-drone mission over ROS 2, write out/demo/ (DEMO_ARGS=...)"
 	@echo "make test   - set up if needed, then run every test"
 	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
+	@echo "make params - regenerate node configs and docs/nodes.md parameter tables from the code"
 	@echo "make bench-blue / bench-train / bench-ros - benchmarks (QUICK=1 for the CI-sized run)"
 
 setup:
@@ -20,6 +21,10 @@ demo: setup
 
 test: setup
 	@$(ENV) bash tools/run_tests.sh
+
+# The node configs and docs/nodes.md's parameter tables, from the nodes' parameter classes.
+params: setup
+	@$(ENV) python tools/gen_params.py --write
 
 lock:
 	@bash tools/lock.sh

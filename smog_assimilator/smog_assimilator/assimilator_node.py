@@ -11,49 +11,42 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from smog_common import qos, topics
-from smog_common.convert import diagnostics_msg, map_msg, points
-from smog_common.mission import MissionConfig, drone_ids, fields_provider
+from smog_common.convert import map_msg, points
+from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.mission import drone_ids, fields_provider
+from smog_common.params import declare
 from smog_common.spin import run
 from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation, PollutionMap,
                            RewardSplit)
 
 from .assimilation import Assimilation, AssimilationConfig
 from .coordinator import Coordinator, ObservationIn
+from .params import AssimilatorParams
 
 
 class AssimilatorNode(Node):
     def __init__(self):
         super().__init__('assimilator')
-        d = MissionConfig()
-        p = {name: self.declare_parameter(name, default).value for name, default in [
-            ('n_drones', d.n_drones), ('budgets', [float(d.budgets)]), ('episodes', 1),
-            ('seed', d.seed), ('start_cells', [-1]), ('fields', 'sim'), ('scenario', ''),
-            ('background', ''),
-            ('alpha', d.alpha), ('delta', d.delta), ('bias', d.bias), ('K', d.K),
-            ('v0', d.v0), ('scheme', d.scheme), ('silence_s', 10.0), ('altitude_m', 2.0),
-            ('diagnostics_period_s', 1.0), ('linger_s', 1.0), ('summary_path', ''),
-            ('viewers', 0), ('startup_timeout_s', 60.0)]}
-        budgets = tuple(p['budgets']) if len(p['budgets']) > 1 else p['budgets'][0]
-        self.config = MissionConfig(n_drones=p['n_drones'], budgets=budgets, alpha=p['alpha'],
-                                    delta=p['delta'], bias=p['bias'], K=p['K'], v0=p['v0'],
-                                    scheme=p['scheme'], seed=p['seed'])
+        p = declare(self, AssimilatorParams)
+        self.config = p.mission()
         # x_b is a dispersion-model run; the provider (default: the simulator's) gives it and,
         # in simulation, the truth.
-        fields = fields_provider(p['fields'])(self.config, p['scenario'], p['background'])
+        fields = fields_provider(p.fields)(self.config, p.scenario, p.background)
         self.grid, x_b = fields.grid, fields.x_b
         assimilation_config = AssimilationConfig.from_mission(self.config)
         truth = fields.truth if assimilation_config.ground_truth else None
         if assimilation_config.ground_truth and truth is None:
             raise ValueError(f'scheme {self.config.scheme} needs the truth; fields provider '
-                             f"{p['fields']!r} gives none")
+                             f"{p.fields!r} gives none")
         self.ids = drone_ids(self.config.n_drones)
         assimilation = Assimilation(x_b, self.grid.coords, self.config.n_drones,
                                     assimilation_config, truth=truth)
-        start = None if list(p['start_cells']) == [-1] else list(p['start_cells'])
+        start = None if p.start_cells == (-1,) else list(p.start_cells)
         self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
-                                start_cells=start, seed=p['seed'], silence_s=p['silence_s'])
-        self.episodes, self.altitude, self.linger = p['episodes'], p['altitude_m'], p['linger_s']
-        self.summary_path = p['summary_path']
+                                start_cells=start, seed=p.seed, silence_s=p.silence_s)
+        self.refusals = Refusals(self.get_logger(), counts=self.core.counters)
+        self.episodes, self.altitude, self.linger = p.episodes, p.altitude_m, p.linger_s
+        self.summary_path = p.summary_path
         self.summaries = []
 
         self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
@@ -70,14 +63,14 @@ class AssimilatorNode(Node):
                                      self.on_status, qos.STATUS)
         self.background_pub.publish(map_msg(self.grid, x_b, self._stamp(), z=self.altitude))
         self.create_timer(0.05, self.check_silence)
-        self.create_timer(p['diagnostics_period_s'], self.publish_diagnostics)
+        self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
         self.finished = False
         # Episode 0 waits for the fleet: every drone heard, every policy (plus `viewers`, e.g.
         # a recorder) subscribed to the global state. A mission can otherwise be over before
         # discovery has finished for a node that started a moment later.
         self.heard_ids = set()
-        self.awaited_subscribers = self.config.n_drones + p['viewers']
-        self.startup_deadline = self._now() + p['startup_timeout_s']
+        self.awaited_subscribers = self.config.n_drones + p.viewers
+        self.startup_deadline = self._now() + p.startup_timeout_s
         self.started = False
         self.startup_timer = self.create_timer(0.05, self.try_start)
 
@@ -117,16 +110,14 @@ class AssimilatorNode(Node):
         if self.finished:
             return
         if msg.drone_id != topic_drone:
-            self.core.counters['invalid'] += 1
-            self.get_logger().warn(f'observation refused (invalid): {msg.drone_id!r} '
-                                   f'on /{topic_drone}/{topics.OBSERVATION}')
+            self.refusals.refuse('invalid', 'observation',
+                                 f'{msg.drone_id!r} on /{topic_drone}/{topics.OBSERVATION}')
             return
         v = self.core.offer(ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell,
                                           msg.ppm, msg.budget_remaining, msg.landed),
                             self._now())
         if not v.accepted:
-            log = self.get_logger().debug if v.kind == 'duplicate' else self.get_logger().warn
-            log(f'observation refused ({v.kind}): {v.reason}')
+            self.refusals.log(v.kind, 'observation', v.reason)
         if self.core.ready():  # a refused reading of an awaited drone also completes the slot
             self.close_slot()
 

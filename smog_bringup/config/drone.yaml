@@ -1,12 +1,13 @@
-# Parameters of every simulated drone node (the wildcard matches any namespace /drone_<i>).
+# Parameters of the drone node (smog_drone_sim), generated from smog_drone_sim.params.DroneParams
+# by `make params`: edit the class, not this file.
 /**:
   ros__parameters:
-    drone_id: ""            # "" = the last namespace component, e.g. drone_0
-    scenario: ""            # "" = FFT07 trial-28 surrogate; else a field file (CSV x_m,y_m,ppm or .npz)
-    speed: 5.0              # m/s, constant flight speed V
-    hover_s: 5.0            # s hovering to sense after each move
-    time_scale: 0.0         # 0 = as fast as possible, 1 = real time, 0.1 = ten times faster
-    sensor_noise_std: 0.0   # ppm (the paper: negligible); BLUE's v0 should be its square
-    seed: 0                 # the mission seed: drone i draws noise stream i of it
-    altitude_m: 2.0         # sensing height reported in positions (FFT07 detectors: 2 m)
-    status_period_s: 0.5    # heartbeat on <ns>/status
+    drone_id: ""           # "" = the last namespace component, e.g. drone_0
+    scenario: ""           # the truth field it senses: "" = FFT07 trial-28 surrogate, else a field file (CSV x_m,y_m,ppm or .npz)
+    speed: 5.0             # m/s, constant flight speed V
+    hover_s: 5.0           # s hovering to sense after each move
+    time_scale: 0.0        # 0 = as fast as possible, 1 = real time, 0.1 = ten times faster
+    sensor_noise_std: 0.0  # ppm (the paper: negligible); BLUE's v0 should be its square
+    seed: 0                # the mission seed: drone i draws noise stream i of it
+    altitude_m: 2.0        # sensing height reported in positions (FFT07 detectors: 2 m)
+    status_period_s: 0.5   # heartbeat period on <ns>/status

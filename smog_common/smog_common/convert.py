@@ -52,18 +52,6 @@ def xy(pts) -> np.ndarray:
     return np.array([[p.x, p.y] for p in pts], dtype=np.float64).reshape(-1, 2)
 
 
-def diagnostics_msg(node_name: str, counters: dict, stamp, message='ok', level=0):
-    """A diagnostic_msgs/DiagnosticArray with one status carrying the node's counters."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    arr = DiagnosticArray()
-    arr.header.stamp = stamp
-    arr.status = [DiagnosticStatus(level=bytes([level]), name=node_name, message=message,
-                                   hardware_id=node_name,
-                                   values=[KeyValue(key=str(k), value=str(v))
-                                           for k, v in sorted(counters.items())])]
-    return arr
-
-
 def drone_id_from_namespace(namespace: str, given: str = '') -> str:
     """The drone's id: the parameter if given, else the last namespace component."""
     if given:

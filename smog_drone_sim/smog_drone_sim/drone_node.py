@@ -10,8 +10,11 @@ from rclpy.node import Node
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 from smog_common import qos, topics
-from smog_common.convert import diagnostics_msg, drone_id_from_namespace
+from smog_common.convert import drone_id_from_namespace
+from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.params import declare
 from .kinematics import flight_position
+from .params import DroneParams
 from .plume import scenario_from
 from .simdrone import Reading, Rejection, SimDrone
 from smog_common.spin import run
@@ -20,37 +23,26 @@ from smog_common.spin import run
 class DroneNode(Node):
     def __init__(self):
         super().__init__('drone')
-        p = {name: self.declare_parameter(name, default).value for name, default in [
-            ('drone_id', ''), ('scenario', ''), ('speed', 5.0), ('hover_s', 5.0),
-            ('time_scale', 0.0), ('sensor_noise_std', 0.0), ('seed', 0),
-            ('altitude_m', 2.0), ('status_period_s', 0.5)]}
-        if not (p['time_scale'] >= 0 and p['status_period_s'] > 0):
-            raise ValueError(f"need time_scale >= 0 and status_period_s > 0, got "
-                             f"{p['time_scale']} and {p['status_period_s']}")
-        self.drone_id = drone_id_from_namespace(self.get_namespace(), p['drone_id'])
-        self.time_scale, self.altitude = p['time_scale'], p['altitude_m']
-        scenario = scenario_from(p['scenario'])
-        self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p['speed'],
-                             p['hover_s'], p['sensor_noise_std'], p['seed'])
-        self.counters = {'flown': 0, 'illegal': 0}
+        p = declare(self, DroneParams)
+        self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
+        self.time_scale, self.altitude = p.time_scale, p.altitude_m
+        scenario = scenario_from(p.scenario)
+        self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p.speed, p.hover_s,
+                             p.sensor_noise_std, p.seed)
+        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
         self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
         self.create_subscription(Waypoint, topics.WAYPOINT, self.on_waypoint, qos.EVENTS)
-        self.create_timer(p['status_period_s'], self.publish_status)
+        self.create_timer(p.status_period_s, self.publish_status)
         self.get_logger().info(f'{self.drone_id} ready (time_scale {self.time_scale})')
-
-    def _count(self, rej: Rejection, what: str):
-        self.counters[rej.kind] = self.counters.get(rej.kind, 0) + 1
-        log = self.get_logger().debug if rej.kind == 'duplicate' else self.get_logger().warn
-        log(f'{what} refused ({rej.kind}): {rej.reason}')
 
     def on_start(self, msg: EpisodeStart):
         out = self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets)
         if isinstance(out, Rejection):
-            self._count(out, f'episode start {msg.episode}')
+            self.refusals.refuse(out.kind, f'episode start {msg.episode}', out.reason)
             return
         self.land_flight()
         self.publish_reading(out)
@@ -63,20 +55,20 @@ class DroneNode(Node):
 
     def on_waypoint(self, msg: Waypoint):
         if msg.drone_id != self.drone_id:
-            self._count(Rejection('invalid', f'waypoint for {msg.drone_id!r}'), 'waypoint')
+            self.refusals.refuse('invalid', 'waypoint', f'for {msg.drone_id!r}')
             return
         if self.flight is not None:
-            self._count(Rejection('busy', 'still flying the previous waypoint'), 'waypoint')
+            self.refusals.refuse('busy', 'waypoint', 'still flying the previous waypoint')
             return
         start = (self.core.last.x, self.core.last.y) if self.core.last else None
         out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
         if isinstance(out, Rejection):
-            self._count(out, f'waypoint (episode {msg.episode}, step {msg.step})')
+            self.refusals.refuse(out.kind, f'waypoint (episode {msg.episode}, step {msg.step})', out.reason)
             return
         if out.illegal:
-            self.counters['illegal'] += 1
+            self.refusals.count('illegal')
             self.get_logger().warn(f'step {msg.step}: cell {msg.cell} is not a legal move: landing')
-        self.counters['flown'] += 1
+        self.refusals.count('flown')
         delay = out.flight_s * self.time_scale
         if delay <= 0:
             self.publish_reading(out)
@@ -118,7 +110,7 @@ class DroneNode(Node):
             m.battery_remaining = float(last.budget_remaining / self.core.fleet.b_max[0]) \
                 if self.core.fleet.b_max[0] > 0 else 0.0
         self.status_pub.publish(m)
-        self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}', self.counters,
+        self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}', self.refusals.counts,
                                               now.to_msg()))
 
 

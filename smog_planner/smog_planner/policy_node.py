@@ -9,37 +9,29 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from smog_common import qos, topics
-from smog_common.convert import diagnostics_msg, drone_id_from_namespace, map_grid, map_values
+from smog_common.convert import drone_id_from_namespace, map_grid, map_values
+from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.params import declare
 from smog_common.spin import run
 from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
 
-from smog_common.mission import MissionConfig
-
+from .params import PolicyParams
 from .policies import make_policy, view_from_state
-
-# Which node parameters each mode's policy takes.
-MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
-               'greedy_variance': ('alpha', 'delta', 'v0'),
-               'greedy': ('checkpoint', 'device', 'epsilon', 'seed')}
 
 
 class PolicyNode(Node):
     def __init__(self):
         super().__init__('policy')
-        d = MissionConfig()
-        p = {name: self.declare_parameter(name, default).value for name, default in [
-            ('drone_id', ''), ('mode', 'greedy_variance'), ('checkpoint', ''), ('seed', 0),
-            ('epsilon', 0.0), ('alpha', d.alpha), ('delta', d.delta), ('v0', d.v0),
-            ('device', 'cpu')]}
-        self.drone_id = drone_id_from_namespace(self.get_namespace(), p['drone_id'])
-        self.mode = p['mode']
-        self.policy = make_policy(self.mode, **{k: p[k] for k in MODE_PARAMS.get(self.mode, ())})
+        p = declare(self, PolicyParams)
+        self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
+        self.mode = p.mode
+        self.policy = make_policy(self.mode, **p.policy_kwargs())
         self.x_b = None
         self.waiting = None  # a state that arrived before the background greedy_variance needs
         self.episode = -1
         self.observed: dict[int, np.ndarray] = {}
         self.answered = set()
-        self.counters = {}
+        self.refusals = Refusals(self.get_logger())
         self.pub = self.create_publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -51,15 +43,13 @@ class PolicyNode(Node):
         try:
             self.x_b = map_values(msg)
         except ValueError as e:
-            self._refuse('invalid', f'background map: {e}')
+            self.refusals.refuse('invalid', 'background map', str(e))
             return
         if self.waiting is not None:
             self.on_state(self.waiting)
 
     def _refuse(self, kind: str, reason: str):
-        self.counters[kind] = self.counters.get(kind, 0) + 1
-        log = self.get_logger().debug if kind == 'duplicate' else self.get_logger().warn
-        log(f'global state refused ({kind}): {reason}')
+        self.refusals.refuse(kind, 'global state', reason)
 
     def on_state(self, s: GlobalState):
         if self.mode == 'greedy_variance' and self.x_b is None:
@@ -103,7 +93,7 @@ class PolicyNode(Node):
         self.pub.publish(w)
 
     def publish_diagnostics(self):
-        self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}', self.counters,
+        self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}', self.refusals.counts,
                                               self.get_clock().now().to_msg()))
 
 

@@ -1,0 +1,53 @@
+"""The assimilator node's parameters (declared from here; see smog_common.params)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from smog_common.mission import MissionConfig
+from smog_common.params import param
+
+_M = MissionConfig()
+
+
+@dataclass(frozen=True)
+class AssimilatorParams:
+    n_drones: int = param(_M.n_drones, 'fleet size; drones are drone_0 ...')
+    budgets: tuple = param((float(_M.budgets),), 'm of flight per drone: one value for all, '
+                           'or one per drone')
+    episodes: int = param(1, 'episodes to run, then exit 0 (0 = until stopped)')
+    seed: int = param(_M.seed, 'background seed and random start cells (the stream of '
+                      'SmogParallelEnv.reset(seed))')
+    start_cells: tuple = param((-1,), '[-1] = random distinct cells each episode; else one '
+                               'cell per drone')
+    fields: str = param('sim', 'provider of x_b and the truth (entry point group smog.fields; '
+                        'sim = the simulator)')
+    scenario: str = param('', 'truth field: "" = FFT07 trial-28 surrogate, else a CSV/npz '
+                          'field file')
+    background: str = param('', 'x_b: "" = made from the scenario (alpha, delta, bias, K, '
+                            'seed), else a field file')
+    alpha: float = param(_M.alpha, 'background-error slope: sigma = alpha x_b (BLUE and '
+                         'generated backgrounds)')
+    delta: float = param(_M.delta, '1/m, error correlation exp(-delta d): 0.50 between 50 m '
+                         'neighbours')
+    bias: str = param(_M.bias, "the background's error sign the DA reward assumes: over, "
+                      'under, none')
+    K: int = param(_M.K, 'simulations averaged into a generated background')
+    v0: float = param(_M.v0, 'observation-error variance, ppm^2')
+    scheme: str = param(_M.scheme, 'equal_split, difference, gt_equal_split, gt_difference '
+                        '(GT = uses the truth)')
+    silence_s: float = param(10.0, 'a drone not heard of (observation or status) for this '
+                             'long is marked lost')
+    altitude_m: float = param(2.0, 'z of published positions and maps')
+    diagnostics_period_s: float = param(1.0, 'period of /diagnostics')
+    linger_s: float = param(1.0, 'after the last episode, keep publishing this long, then exit')
+    summary_path: str = param('', 'write the per-episode summaries as JSON here')
+    viewers: int = param(0, 'extra global-state subscribers (recorders, viewers) episode 0 '
+                         'waits for')
+    startup_timeout_s: float = param(60.0, 'episode 0 starts after this long even if the '
+                                     'fleet is incomplete (with a warning)')
+
+    def mission(self) -> MissionConfig:
+        budgets = self.budgets if len(self.budgets) > 1 else self.budgets[0]
+        return MissionConfig(n_drones=self.n_drones, budgets=budgets, alpha=self.alpha,
+                             delta=self.delta, bias=self.bias, K=self.K, v0=self.v0,
+                             scheme=self.scheme, seed=self.seed)

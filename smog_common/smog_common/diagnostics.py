@@ -1,0 +1,42 @@
+"""Refused messages, counted by kind and logged once with their reason, for /diagnostics.
+
+Every node refuses what it cannot use (stale, future, duplicate, invalid ...) the same way:
+a duplicate is routine and logged at debug, anything else is a warning a person should see.
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+
+class Refusals:
+    """Counters of a node's refusals (and of anything else it counts), and the log line."""
+
+    def __init__(self, logger, kinds=(), counts: Counter | None = None):
+        self.logger = logger
+        # A core that counts its own verdicts (the coordinator) shares its Counter here.
+        self.counts = Counter() if counts is None else counts
+        self.counts.update({k: 0 for k in kinds})  # reported from the start, even at 0
+
+    def refuse(self, kind: str, what: str, reason: str) -> None:
+        self.counts[kind] += 1
+        self.log(kind, what, reason)
+
+    def log(self, kind: str, what: str, reason: str) -> None:
+        """Log a refusal that was counted elsewhere (by a core's own verdict)."""
+        log = self.logger.debug if kind == 'duplicate' else self.logger.warn
+        log(f'{what} refused ({kind}): {reason}')
+
+    def count(self, kind: str) -> None:
+        self.counts[kind] += 1
+
+
+def diagnostics_msg(node_name: str, counters: dict, stamp, message='ok', level=0):
+    """A diagnostic_msgs/DiagnosticArray with one status carrying the node's counters."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status = [DiagnosticStatus(level=bytes([level]), name=node_name, message=message,
+                                   hardware_id=node_name,
+                                   values=[KeyValue(key=str(k), value=str(v))
+                                           for k, v in sorted(counters.items())])]
+    return arr
