@@ -4,9 +4,17 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import Point
-from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation, PollutionMap,
-                           RewardSplit, Waypoint)
 from std_msgs.msg import Header
+
+from smog_msgs.msg import (
+    DroneStatus,
+    EpisodeStart,
+    GlobalState,
+    Observation,
+    PollutionMap,
+    RewardSplit,
+    Waypoint,
+)
 
 
 def _header(sec):

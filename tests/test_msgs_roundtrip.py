@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from msg_fixtures import build_messages, to_dict
 
 ROLES = Path(__file__).parent / 'roles'

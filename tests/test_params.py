@@ -24,7 +24,7 @@ def test_generated_files_are_current():
 
 def test_configs_load_as_the_classes_defaults():
     gen = _gen_params()
-    for (pkg, node), ref in gen.SPECS.items():
+    for (_, node), ref in gen.SPECS.items():
         cls = gen._resolve(ref)
         doc = yaml.safe_load((ROOT / 'smog_bringup' / 'config' / f'{node}.yaml').read_text())
         (values,) = [v['ros__parameters'] for v in doc.values()]

@@ -13,7 +13,8 @@ def _bash(script, **env):
 
 def test_sourced_shell_imports_rclpy_and_messages_without_reexec():
     r = _bash('source setup.bash && python -c "import os, rclpy, smog_msgs.msg;'
-              ' print(os.environ[\'_ROS_WHEELS_BOOTSTRAP_COMPLETE\'], smog_msgs.msg.Waypoint().land)"')
+              " print(os.environ['_ROS_WHEELS_BOOTSTRAP_COMPLETE'],"
+              ' smog_msgs.msg.Waypoint().land)"')
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ['1', 'False']
 

@@ -64,15 +64,14 @@ def generated_files(root) -> dict:
         pattern = re.escape(begin) + r'.*?' + re.escape(end)
         if not re.search(pattern, text, flags=re.S):
             raise ValueError(f'{docs}: no "{begin.strip()}" ... "{end}" block')
-        text = re.sub(pattern, lambda _: begin + markdown_table(pkg, node) + end, text,
-                      flags=re.S)
+        block = begin + markdown_table(pkg, node) + end
+        text = re.sub(pattern, lambda _, block=block: block, text, flags=re.S)
     out[docs] = text
     return out
 
 
 def main(argv=None) -> int:
     import argparse
-    import pathlib
     p = argparse.ArgumentParser(description='Write or check the files generated from the '
                                 'nodes\' parameter classes.')
     p.add_argument('--root', default='.', help='the repository root')

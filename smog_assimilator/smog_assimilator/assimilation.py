@@ -47,7 +47,7 @@ class AssimilationConfig:
         BlueParams(alpha=self.alpha, delta=self.delta, v0=self.v0)  # validates the numbers
 
     @classmethod
-    def from_mission(cls, m: MissionConfig) -> 'AssimilationConfig':
+    def from_mission(cls, m: MissionConfig) -> AssimilationConfig:
         return cls(alpha=m.alpha, delta=m.delta, v0=m.v0, bias=m.bias, scheme=m.scheme)
 
     @property
@@ -76,8 +76,8 @@ class SlotResult:
 class Assimilation:
     """The readings of one episode and the BLUE analysis after each step."""
 
-    def __init__(self, x_b, coords, n_drones: int, config: AssimilationConfig = AssimilationConfig(),
-                 truth=None):
+    def __init__(self, x_b, coords, n_drones: int,
+                 config: AssimilationConfig = AssimilationConfig(), truth=None):
         self.x_b = np.asarray(x_b, dtype=np.float64)
         self.coords = np.asarray(coords, dtype=np.float64)
         if self.x_b.ndim != 1 or self.coords.shape != (self.x_b.size, 2):

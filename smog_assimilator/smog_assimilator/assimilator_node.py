@@ -10,14 +10,21 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+
 from smog_common import qos, topics
 from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import drone_ids, fields_provider
 from smog_common.params import declare
 from smog_common.spin import run
-from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation, PollutionMap,
-                           RewardSplit)
+from smog_msgs.msg import (
+    DroneStatus,
+    EpisodeStart,
+    GlobalState,
+    Observation,
+    PollutionMap,
+    RewardSplit,
+)
 
 from .assimilation import Assimilation, AssimilationConfig
 from .coordinator import Coordinator, ObservationIn

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from smog_common.grid import Grid
+from smog_common.mission import random_start_cells
 
 from .assimilation import Assimilation, SlotResult
-from smog_common.mission import random_start_cells
 
 # A reading above 100 % by volume is not a concentration (and would overflow the maps).
 MAX_PPM = 1e6

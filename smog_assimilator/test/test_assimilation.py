@@ -23,7 +23,8 @@ def _run(scheme, bias='over'):
 
 def _resolve(upto, drop=None):
     """Brute force: BLUE on every reading up to step `upto`, without drone `drop`'s last one."""
-    cells = [c for t, (cs, ss) in enumerate(STEPS[:upto + 1]) for i, (c, s) in enumerate(zip(cs, ss))
+    cells = [c for t, (cs, ss) in enumerate(STEPS[:upto + 1])
+             for i, (c, s) in enumerate(zip(cs, ss))
              if s and not (t == upto and i == drop)]
     return blue_analysis(X_B, np.array(cells), TRUTH[cells], GRID.coords, 0.3, 0.014).x_a
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smog_assimilator.blue import BlueParams, BlueResult, blue_analysis, newest_groups
 from smog_assimilator import blue as blue_mod
+from smog_assimilator.blue import BlueParams, BlueResult, blue_analysis, newest_groups
 
 FLOOR = BlueParams(alpha=1.0, delta=1.0).sigma_floor
 
@@ -358,5 +358,5 @@ def test_params_object_and_floor():
     assert_allclose(res.sigma, np.maximum(0.5 * x_b, 0.25))
     # The zero-background cell is observed and moves towards the reading.
     assert 0.0 < res.x_a[0] < 1.0
-    with pytest.raises(Exception):
+    with pytest.raises(AttributeError):
         params.alpha = 1.0  # frozen

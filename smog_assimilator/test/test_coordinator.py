@@ -29,7 +29,8 @@ def test_a_slot_closes_when_every_drone_reported():
     assert not c.ready()
     assert c.offer(_obs('drone_1', 0, 0, 4), 0.2).accepted and c.ready()
     out = c.close_slot(0.3)
-    assert out.step == 0 and out.active.all() and not out.done and math.isnan(out.result.team_reward)
+    assert out.step == 0 and out.active.all() and not out.done
+    assert math.isnan(out.result.team_reward)
     assert c.step == 1
 
 

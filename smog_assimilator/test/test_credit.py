@@ -6,8 +6,15 @@ from numpy.testing import assert_allclose
 
 from smog_assimilator.blue import blue_analysis, newest_groups
 from smog_assimilator.credit import (
-    difference_contributions, difference_rewards, equal_split, gt_difference_contributions,
-    gt_difference_rewards, gt_team_reward, team_reward, team_reward_from_means)
+    difference_contributions,
+    difference_rewards,
+    equal_split,
+    gt_difference_contributions,
+    gt_difference_rewards,
+    gt_team_reward,
+    team_reward,
+    team_reward_from_means,
+)
 
 NAN = float('nan')
 

@@ -8,6 +8,7 @@ import array
 
 import numpy as np
 from geometry_msgs.msg import Point
+
 from smog_msgs.msg import PollutionMap
 
 from .grid import Grid

@@ -3,9 +3,10 @@ background was made and what BLUE assumes of it, the reward scheme, and the per-
 random choices. The one source of the mission's defaults."""
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Callable, Optional
+from typing import Optional
 
 import numpy as np
 

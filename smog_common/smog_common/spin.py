@@ -18,7 +18,7 @@ def run(node_class, args=None) -> None:
             node = node_class()
         except (ValueError, OSError, ParameterException) as e:  # bad parameters or files
             print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
-            raise SystemExit(1)
+            raise SystemExit(1) from None
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

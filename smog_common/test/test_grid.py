@@ -97,5 +97,5 @@ def test_frozen_hashable_and_normalised():
     assert g.origin == (1.0, 2.0)
     assert hash(g) == hash(Grid(origin=(1.0, 2.0)))
     assert g == Grid(origin=(1.0, 2.0))
-    with pytest.raises(Exception):
+    with pytest.raises(AttributeError):
         g.width = 3

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.linalg import cholesky
 
 from smog_common.grid import Grid
-from smog_common.mission import BIAS_MODES, DEFAULT_DELTA, MissionConfig
+from smog_common.mission import BIAS_MODES, DEFAULT_DELTA
 
 __all__ = [
     'BackgroundParams', 'BIAS_MODES', 'DEFAULT_DELTA', 'DENSE_MAX_N', 'PAPER_INITIAL_MAE',

@@ -7,17 +7,18 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
+from smog_common.spin import run
+from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+
 from .kinematics import flight_position
 from .params import DroneParams
 from .plume import scenario_from
 from .simdrone import Reading, Rejection, SimDrone
-from smog_common.spin import run
 
 
 class DroneNode(Node):
@@ -63,7 +64,8 @@ class DroneNode(Node):
         start = (self.core.last.x, self.core.last.y) if self.core.last else None
         out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
         if isinstance(out, Rejection):
-            self.refusals.refuse(out.kind, f'waypoint (episode {msg.episode}, step {msg.step})', out.reason)
+            self.refusals.refuse(out.kind, f'waypoint (episode {msg.episode}, step {msg.step})',
+                                 out.reason)
             return
         if out.illegal:
             self.refusals.count('illegal')

@@ -21,7 +21,8 @@ from smog_common.grid import Grid
 
 __all__ = [
     'Source', 'Wind', 'Stability', 'Scenario', 'plume_concentration', 'plume_scenario',
-    'fft07_surrogate', 'load_field', 'save_field', 'scenario_from', 'CSV_HEADER', 'PPM_PER_G_M3_PROPYLENE',
+    'fft07_surrogate', 'load_field', 'save_field', 'scenario_from', 'CSV_HEADER',
+    'PPM_PER_G_M3_PROPYLENE',
 ]
 
 # ppm(v) of propylene per g/m^3 at 25 degC, 1 atm: 1e6 * 0.024465 m^3/mol / 42.08 g/mol.

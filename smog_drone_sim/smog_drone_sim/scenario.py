@@ -6,6 +6,7 @@ is how the assimilator node gets its maps; the in-process env calls it directly.
 from __future__ import annotations
 
 import numpy as np
+
 from smog_common.mission import MissionConfig, MissionFields
 
 from .background import BackgroundParams, make_background
@@ -22,7 +23,8 @@ def mission_background(scenario: Scenario, config: MissionConfig) -> np.ndarray:
                            seed=config.seed)
 
 
-def mission_fields(config: MissionConfig, scenario: str = '', background: str = '') -> MissionFields:
+def mission_fields(config: MissionConfig, scenario: str = '',
+                   background: str = '') -> MissionFields:
     """scenario: '' for the FFT07 surrogate, else a field file (the truth). background: '' to
     make x_b from the truth as the env does, else a field file (a real model run)."""
     s = scenario_from(scenario)

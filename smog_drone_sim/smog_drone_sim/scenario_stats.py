@@ -12,8 +12,14 @@ import sys
 
 import numpy as np
 
-from .background import BIAS_MODES, DEFAULT_DELTA, PAPER_INITIAL_MAE, BackgroundParams, \
-    initial_mae, make_background
+from .background import (
+    BIAS_MODES,
+    DEFAULT_DELTA,
+    PAPER_INITIAL_MAE,
+    BackgroundParams,
+    initial_mae,
+    make_background,
+)
 from .plume import fft07_surrogate, load_field
 
 ALPHAS = (0.1, 0.3, 0.5, 0.7)

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smog_common.grid import Grid
+
 from .kinematics import LAND, Fleet
 from .sensor import Sensor, drone_sensor_seeds
 

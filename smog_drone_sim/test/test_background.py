@@ -3,10 +3,17 @@ import math
 import numpy as np
 import pytest
 
-from smog_drone_sim.background import (DEFAULT_DELTA, DENSE_MAX_N, PAPER_INITIAL_MAE,
-                                       BackgroundParams, correlated_normal,
-                                       correlation_matrix, initial_mae, make_background)
 from smog_common.grid import Grid
+from smog_drone_sim.background import (
+    DEFAULT_DELTA,
+    DENSE_MAX_N,
+    PAPER_INITIAL_MAE,
+    BackgroundParams,
+    correlated_normal,
+    correlation_matrix,
+    initial_mae,
+    make_background,
+)
 from smog_drone_sim.plume import fft07_surrogate
 
 SC = fft07_surrogate()

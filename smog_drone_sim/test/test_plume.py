@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from smog_common.grid import Grid
-from smog_drone_sim.plume import (CSV_HEADER, PPM_PER_G_M3_PROPYLENE, Scenario, Source,
-                                  Stability, Wind, fft07_surrogate, load_field,
-                                  plume_concentration, plume_scenario, save_field)
+from smog_drone_sim.plume import (
+    CSV_HEADER,
+    PPM_PER_G_M3_PROPYLENE,
+    Scenario,
+    Source,
+    Stability,
+    Wind,
+    fft07_surrogate,
+    load_field,
+    plume_concentration,
+    plume_scenario,
+    save_field,
+)
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[1] / 'scenarios' / 'fft07_surrogate.csv'
 

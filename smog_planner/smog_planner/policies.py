@@ -23,8 +23,8 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from smog_assimilator.blue import BlueParams, factor
-from smog_drone_sim.background import correlation_matrix
 from smog_common.grid import Grid
+from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.kinematics import Fleet
 
 from .observation import encode_observations, encode_state

@@ -8,6 +8,7 @@ entry, so independent nodes agree (e.g. random navigation never sends two drones
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, map_grid, map_values
 from smog_common.diagnostics import Refusals, diagnostics_msg

@@ -49,7 +49,7 @@ def test_episode_ends_when_all_landed_and_budgets_hold():
     log = _random_episode(env, 3)
     assert not env.agents
     last_info = {}
-    for _, _, term, infos in log:
+    for *_, infos in log:
         last_info.update(infos)
     for i, a in enumerate(env.possible_agents):
         flown = last_info[a]['distance_flown']

@@ -10,8 +10,16 @@ from smog_planner.c51 import BatchedC51
 from smog_planner.env import SmogParallelEnv
 from smog_planner.observation import obs_dim
 from smog_planner.policies import (
-    GreedyVariance, Lawnmower, LearnedPolicy, RandomNavigation, TeamView, make_policy,
-    run_episode, view_from_env, view_from_state)
+    GreedyVariance,
+    Lawnmower,
+    LearnedPolicy,
+    RandomNavigation,
+    TeamView,
+    make_policy,
+    run_episode,
+    view_from_env,
+    view_from_state,
+)
 
 GRID = Grid()
 N_CELLS = GRID.n
