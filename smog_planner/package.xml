@@ -3,7 +3,7 @@
 <package format="3">
   <name>smog_planner</name>
   <version>0.1.0</version>
-  <description>Per-drone planners for smog: batched C51 independent learners, the PettingZoo environment, baseline policies, the policy node and experiments.</description>
+  <description>Per-drone planners for smog: batched C51 independent learners, replay, the offline trainer, the PettingZoo environment, baseline policies and the policy node.</description>
   <maintainer email="smog-maintainers@example.org">smog maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>smog_msgs</exec_depend>
+  <exec_depend>smog_common</exec_depend>
   <exec_depend>smog_drone_sim</exec_depend>
   <exec_depend>smog_assimilator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -2,7 +2,7 @@
 and its split. The in-process env and the assimilator node both run slots through this class,
 so the two give the same numbers for the same readings.
 
-Slot protocol (DESIGN.md): step 0 assimilates the readings at the start cells and has no
+Slot protocol (docs/architecture.md): step 0 assimilates the readings at the start cells and has no
 reward; every step t >= 1 adds the readings of the drones that moved in slot t, recomputes
 x_a_t from all readings so far, and rewards the slot from x_a_{t-1} and x_a_t.
 """
@@ -29,7 +29,7 @@ class AssimilationConfig:
     variance (paper IV); they should describe how x_b was made (smog_drone_sim.background).
     bias: the sign the DA team reward assumes for the background error (eq. 5).
     scheme: credit assignment: DA rewards need no truth; gt_* are the paper's unrealistic
-    ground-truth baselines (eq. 8, 9). gamma: the difference-rewards factor (None = 1/N).
+    ground-truth baselines (eq. 10, 11). gamma: the difference-rewards factor (None = 1/N).
     """
 
     alpha: float = 0.3

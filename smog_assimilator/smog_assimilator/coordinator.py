@@ -1,4 +1,4 @@
-"""The assimilator's side of the slot protocol (DESIGN.md), without ROS.
+"""The assimilator's side of the slot protocol (docs/architecture.md), without ROS.
 
 Keeps the episode/step clock, takes observations keyed by (episode, step, drone) -- duplicates
 are idempotent, stale/future/unknown/invalid ones are refused with a reason and counted --,

@@ -1,17 +1,16 @@
 """Team reward and credit assignment (paper sec. III reward function and MARL learning design,
-sec. V.A baselines). Equation numbers are the project's (DESIGN.md): eq. 5 = eq:rt_team,
-eq. 6 = eq:diff_reward_c, eq. 8 = eq:reward_gt, eq. 9 = eq:reward_dif (the .tex source numbers
-the last two 10 and 11, counting R = v0 I, the covariance and w_ij).
+sec. V.A baselines). Equation numbers are the paper's: eq. 5 = eq:rt_team,
+eq. 6 = eq:diff_reward_c, eq. 10 = eq:reward_gt, eq. 11 = eq:reward_dif.
 
 Conventions, where the paper is loose:
 - A drone is *active* while it still flies; a finished (landed) drone gets reward 0 and does
-  not count in N, nor in the mean / max / min of eq. 6, nor in the sum of eq. 9. With the
+  not count in N, nor in the mean / max / min of eq. 6, nor in the sum of eq. 11. With the
   active mask the contributions of the active drones still sum to 1, so the split always
   hands out exactly the team reward R (nothing is lost to landed drones).
 - The counterfactual rewards r_minus[i] = r(s_t, a^{-u_i}) are team rewards computed the same
   way as R (same bias) with drone i's newest observation(s) removed; see
   `smog_assimilator.blue.BlueResult.counterfactual_means`.
-- Ties: eq. 6 divides by max - min and eq. 9 by a sum. When that denominator is rounding
+- Ties: eq. 6 divides by max - min and eq. 11 by a sum. When that denominator is rounding
   noise (|.| <= rtol * the scale of the rewards) the split falls back to equal shares 1/N
   instead of amplifying the noise into contributions of order N.
 """
@@ -184,7 +183,7 @@ def difference_rewards(R, r_minus, gamma: float | None = None, active=None,
 
 # ------------------------------------------------------------------ ground-truth baselines
 def gt_team_reward(truth, x_a, x_b):
-    """Ground-truth team reward R_t = 1 - MAE(truth, x_a) / MAE(truth, x_b) (paper eq. 8).
+    """Ground-truth team reward R_t = 1 - MAE(truth, x_a) / MAE(truth, x_b) (paper eq. 10).
 
     Unrealistic by design (needs the truth everywhere): a baseline showing what the DA
     reward gives up. x_a: (n,) or (G, n). Raises if x_b == truth (the ratio is undefined).
@@ -198,14 +197,14 @@ def gt_team_reward(truth, x_a, x_b):
         raise ValueError(f'shapes differ: truth {truth.shape}, x_a {x_a.shape}, x_b {x_b.shape}')
     mae_b = np.abs(truth - x_b).mean()
     if mae_b == 0:
-        raise ValueError('MAE(truth, x_b) is 0: the GT reward (eq. 8) is undefined for a '
+        raise ValueError('MAE(truth, x_b) is 0: the GT reward (eq. 10) is undefined for a '
                          'perfect background')
     r = 1.0 - np.abs(truth - x_a).mean(axis=-1) / mae_b
     return float(r) if x_a.ndim == 1 else r
 
 
 def gt_difference_contributions(r_minus, active=None, rtol: float = 1e-9) -> np.ndarray:
-    """Contributions of paper eq. 9: c_i = (1/(N-1)) (1 - r_minus_i / sum_j r_minus_j).
+    """Contributions of paper eq. 11: c_i = (1/(N-1)) (1 - r_minus_i / sum_j r_minus_j).
 
     Over the N active drones (finished ones get 0). The c_i sum to 1. N = 1 gives c = 1;
     a sum that is 0 to rounding (|sum| <= rtol * max|r_minus|, which includes all zero)
@@ -228,5 +227,5 @@ def gt_difference_contributions(r_minus, active=None, rtol: float = 1e-9) -> np.
 
 
 def gt_difference_rewards(R, r_minus, active=None, rtol: float = 1e-9) -> np.ndarray:
-    """Per-drone GT rewards r_i = R c_i with c from paper eq. 9."""
+    """Per-drone GT rewards r_i = R c_i with c from paper eq. 11."""
     return _scalar('R', R) * gt_difference_contributions(r_minus, active, rtol)

@@ -1,4 +1,4 @@
-"""Team reward and credit assignment: hand-computed cases of paper eq. 5, 6, 8, 9."""
+"""Team reward and credit assignment: hand-computed cases of paper eq. 5, 6, 10, 11."""
 
 import numpy as np
 import pytest
@@ -109,7 +109,7 @@ def test_difference_rewards_validation():
         difference_rewards(1.0, [[1.0, 2.0]])
 
 
-# ---------------------------------------------------------------------------- eq. 8
+# ---------------------------------------------------------------------------- eq. 10
 def test_gt_team_reward_eq8_by_hand():
     truth = np.array([1.0, 2.0, 3.0, 4.0])
     x_b = np.array([2.0, 2.0, 5.0, 4.0])    # MAE 0.75
@@ -126,7 +126,7 @@ def test_gt_team_reward_eq8_by_hand():
         gt_team_reward(truth, x_a[:3], x_b)
 
 
-# ---------------------------------------------------------------------------- eq. 9
+# ---------------------------------------------------------------------------- eq. 11
 def test_gt_difference_rewards_eq9_by_hand():
     r_minus = np.array([0.2, 0.3, 0.5])  # sum 1: c_i = (1 - r_i) / 2
     c = gt_difference_contributions(r_minus)

@@ -1,6 +1,6 @@
 """Regular sensing grid of the monitored region (paper III.A: the n points of P).
 
-Convention (docs/core-api-contract.md): cell = row * width + col, row 0 south, col 0 west;
+Convention (docs/architecture.md, REP 103): cell = row * width + col, row 0 south, col 0 west;
 cell centres in ENU metres x = origin_x + (col + 0.5) * resolution,
 y = origin_y + (row + 0.5) * resolution. The map is the rectangle
 [origin_x, origin_x + width * resolution] x [origin_y, origin_y + height * resolution].

@@ -9,7 +9,7 @@ the same policy and keeps its own entry. That only works if a policy is a pure f
 calls, so N nodes agree on the joint action (e.g. "no two drones pick the same cell") without
 talking to each other.
 
-Policies (DESIGN.md "Baselines a user would pick instead"):
+Policies (the baselines a user would pick instead of the learned one):
 - RandomNavigation: the paper's baseline (V.A): uniform over legal moves, distinct targets.
 - Lawnmower: the boustrophedon survey practitioners fly, one row strip per drone.
 - GreedyVariance: classical sensor placement, sequential greedy on the BLUE posterior variance.
