@@ -3,11 +3,13 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup demo test lock clean params bench-blue bench-train bench-ros
+.PHONY: help setup demo mission train test lock clean params bench-blue bench-train bench-ros
 
 help:
 	@echo "make demo   - fly the 3-drone mission over ROS 2, write out/demo/ (DEMO_ARGS=...)"
-	@echo "make test   - set up if needed, then run every test"
+	@echo "make mission ARGS=\"n_drones:=3 mode:=random\" - the launch file, name:=value arguments"
+	@echo "make train ARGS=\"--preset quick --out runs/quick\" - the offline C51 trainer"
+	@echo "make test   - set up if needed, then the linter and every test"
 	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
 	@echo "make params - regenerate node configs and docs/nodes.md parameter tables from the code"
@@ -18,6 +20,13 @@ setup:
 
 demo: setup
 	@$(ENV) python -m smog_bringup.demo $(DEMO_ARGS)
+
+# The launch file with its name:=value arguments (ros2 launch smog_bringup mission.launch.yaml).
+mission: setup
+	@$(ENV) python -m smog_bringup.launch_main $(ARGS)
+
+train: setup
+	@$(ENV) python -m smog_planner.train $(ARGS)
 
 test: setup
 	@$(ENV) bash tools/run_tests.sh
