@@ -24,5 +24,6 @@ setup(
         'console_scripts': [
         'scenario_stats = smog_drone_sim.scenario_stats:main',
         'drone = smog_drone_sim.drone_node:main',
+        'mavlink_bridge = smog_drone_sim.mavlink_bridge_node:main',
     ]},
 )

@@ -110,6 +110,9 @@ class AssimilatorNode(Node):
         self.begin()
 
     def on_status(self, msg: DroneStatus):
+        # A bridge still talks when its vehicle has gone silent: only a live link is news.
+        if msg.link_state != DroneStatus.LINK_OK:
+            return
         self.heard_ids.add(msg.drone_id)
         self.core.heard(msg.drone_id, self._now())
 

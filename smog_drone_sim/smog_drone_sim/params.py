@@ -28,3 +28,45 @@ class DroneParams:
         if not (self.time_scale >= 0 and self.status_period_s > 0):
             raise ValueError(f'need time_scale >= 0 and status_period_s > 0, got '
                              f'{self.time_scale} and {self.status_period_s}')
+
+
+@dataclass(frozen=True)
+class BridgeParams:
+    """The MAVLink bridge node's parameters: one ArduPilot vehicle as /drone_<i>."""
+
+    drone_id: str = param('', '"" = the last namespace component, e.g. drone_0')
+    connection: str = param('tcp:127.0.0.1:5760', 'pymavlink URL: SITL instance i is '
+                            'tcp:127.0.0.1:<5760+10i>; udpin:0.0.0.0:14550; /dev/ttyUSB0')
+    baud: int = param(57600, 'serial links only')
+    altitude_m: float = param(10.0, 'flight and sensing altitude above home (give each drone '
+                              'its own to separate them)')
+    speed_m_s: float = param(_M.speed, 'horizontal speed (MAV_CMD_DO_CHANGE_SPEED)')
+    arrival_radius_m: float = param(2.0, 'arrived when the reported position is this close '
+                                    'to the target (and slower than 1 m/s)')
+    heartbeat_timeout_s: float = param(3.0, 'no vehicle HEARTBEAT for this long: link lost')
+    on_link_return: str = param('resume', 'resume (fly on) or land, when the link comes back')
+    map_origin: tuple = param((0.0,), 'the map\'s SW corner (lat, lon, alt AMSL), shared by '
+                              'every drone of the map; [0.0] = the home is the centre of cell 0')
+    signing_key: str = param('', 'MAVLink 2 signing key (64 hex digits or a passphrase); '
+                             '"" = unsigned')
+    install_signing_key: bool = param(False, 'send the key to the vehicle (SETUP_SIGNING) '
+                                      'first: only over a trusted link')
+    source_system: int = param(245, 'the bridge\'s MAVLink system id')
+    scenario: str = param('', 'the field the default sensor samples: "" = FFT07 surrogate, '
+                          'else a field file; its grid is the map')
+    sensor: str = param('field', 'sensor source: field (the scenario at the reported '
+                        'position), or a plugin of entry-point group smog.sensors')
+    sensor_noise_std: float = param(_M.sensor_noise, 'ppm, noise of the field sensor')
+    seed: int = param(_M.seed, 'the mission seed: drone i draws noise stream i of it')
+    status_period_s: float = param(0.5, 'DroneStatus period on <ns>/status')
+
+    def __post_init__(self):
+        if self.on_link_return not in ('resume', 'land'):
+            raise ValueError(f'on_link_return must be resume or land, got '
+                             f'{self.on_link_return!r}')
+        if len(self.map_origin) not in (1, 3):
+            raise ValueError(f'map_origin must be [lat, lon, alt] or [0.0], got '
+                             f'{list(self.map_origin)}')
+
+    def origin(self) -> tuple | None:
+        return tuple(float(v) for v in self.map_origin) if len(self.map_origin) == 3 else None

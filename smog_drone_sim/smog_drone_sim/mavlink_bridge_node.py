@@ -1,0 +1,155 @@
+"""mavlink_bridge: one ArduPilot vehicle as drone /drone_<i> (thin node over bridge.BridgeDrone
+and mavlink_vehicle.MavlinkVehicle).
+
+The same topics as the simulated `drone` node, so the rest of the graph cannot tell them apart:
+subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation once the vehicle
+has reached the cell (from its own reported position) and <ns>/status (link, mode, armed,
+battery, position, seconds since the vehicle's last heartbeat).
+"""
+from importlib.metadata import entry_points
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from smog_common import qos, topics
+from smog_common.convert import drone_id_from_namespace
+from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.params import declare
+from smog_common.spin import run
+from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+
+from .bridge import BridgeDrone
+from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
+from .params import BridgeParams
+from .plume import scenario_from
+from .simdrone import Reading, Rejection
+
+LINK = {'ok': DroneStatus.LINK_OK, 'lost': DroneStatus.LINK_LOST,
+        'never': DroneStatus.LINK_UNKNOWN}
+SENSORS_GROUP = 'smog.sensors'
+
+
+def sensor_source(name: str, params: BridgeParams):
+    """None for the default field sensor, else the plugin's source (see bridge.SensorSource)."""
+    if name == 'field':
+        return None
+    found = {ep.name: ep for ep in entry_points(group=SENSORS_GROUP)}
+    if name not in found:
+        raise ValueError(f"no sensor source {name!r} (entry-point group '{SENSORS_GROUP}': "
+                         f'{sorted(found) or "none installed"})')
+    return found[name].load()(params)
+
+
+class MavlinkBridgeNode(Node):
+    def __init__(self):
+        super().__init__('mavlink_bridge')
+        p = declare(self, BridgeParams)
+        self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
+        scenario = scenario_from(p.scenario)
+        self.core = BridgeDrone(self.drone_id, scenario.grid, scenario.truth, p.speed_m_s,
+                                p.sensor_noise_std, p.seed, sensor_source(p.sensor, p))
+        self.vehicle = MavlinkVehicle(VehicleConfig(
+            url=p.connection, baud=p.baud, map_origin=p.origin(),
+            grid_resolution_m=scenario.grid.resolution, altitude_m=p.altitude_m,
+            speed_m_s=p.speed_m_s, arrival_radius_m=p.arrival_radius_m,
+            heartbeat_timeout_s=p.heartbeat_timeout_s, link_policy=p.on_link_return,
+            source_system=p.source_system, signing_key=p.signing_key or None,
+            install_signing_key=p.install_signing_key), self.get_logger(), self.drone_id)
+        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'link_losses'))
+        self.goal = 0  # the vehicle's goal id of the pending order
+        self.link, self.recovery, self.failure = 'never', '', ''
+        self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
+        self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
+        self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
+        self.create_subscription(Waypoint, topics.WAYPOINT, self.on_waypoint, qos.EVENTS)
+        self.create_timer(0.05, self.poll)
+        self.create_timer(p.status_period_s, self.publish_status)
+        self.vehicle.start()
+        self.get_logger().info(f'{self.drone_id}: vehicle at {p.connection}')
+
+    def on_start(self, msg: EpisodeStart):
+        self.execute(self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets),
+                     f'episode start {msg.episode}')
+
+    def on_waypoint(self, msg: Waypoint):
+        if msg.drone_id != self.drone_id:
+            return self.refusals.refuse('invalid', 'waypoint', f'for {msg.drone_id!r}')
+        self.execute(self.core.waypoint(msg.episode, msg.step, msg.cell, msg.land),
+                     f'waypoint (episode {msg.episode}, step {msg.step})')
+
+    def execute(self, order, what: str):
+        if isinstance(order, Rejection):
+            return self.refusals.refuse(order.kind, what, order.reason)
+        if order.illegal:
+            self.refusals.count('illegal')
+            self.get_logger().warn(f'step {order.step}: not a legal move: landing')
+        if order.land:
+            self.vehicle.land()
+            self.publish(self.core.landed_reading(order, self.vehicle.state.position))
+            return
+        self.refusals.count('flown')
+        self.goal = self.vehicle.goto_cell(self.core.grid, order.cell)
+
+    def poll(self):
+        s = self.vehicle.state
+        if s.link != self.link:
+            log = self.get_logger().error if s.link == 'lost' else self.get_logger().info
+            log(f'link {s.link} ({s.seconds_since_heartbeat:.1f} s since the vehicle\'s '
+                'heartbeat)')
+            if s.link == 'lost':
+                self.refusals.count('link_losses')
+            self.link = s.link
+        if s.recovery != self.recovery:
+            self.recovery = s.recovery
+            self.get_logger().warn(f'link back: {s.recovery}')
+            if s.recovery == 'land' and self.core.pending is not None:
+                order = self.core.pending
+                self.core.pending = None
+                self.publish(self.core.landed_reading(order, s.position))
+        if s.error and s.error != self.failure:
+            self.get_logger().error(f'vehicle: {s.error}')
+        self.failure = s.error
+        pending = self.core.pending
+        if pending is not None and s.arrival is not None and s.arrival.goal == self.goal:
+            try:
+                self.publish(self.core.arrived(s.arrival.position, s.arrival.leg_m))
+            except ValueError as e:  # reported off the map: no reading is better than a wrong one
+                self.core.pending = None
+                self.get_logger().error(f'step {pending.step}: {e}')
+
+    def publish(self, r: Reading):
+        m = Observation(drone_id=self.drone_id, episode=r.episode, step=r.step, cell=r.cell,
+                        ppm=r.ppm, budget_remaining=r.budget_remaining, landed=r.landed)
+        m.header.stamp, m.header.frame_id = self.get_clock().now().to_msg(), 'map'
+        m.position.x, m.position.y = r.x, r.y
+        m.position.z = float(self.vehicle.state.position[2])
+        self.obs_pub.publish(m)
+
+    def publish_status(self):
+        s = self.vehicle.state
+        now = self.get_clock().now().to_msg()
+        m = DroneStatus(drone_id=self.drone_id, link_state=LINK[s.link],
+                        seconds_since_heartbeat=float(min(s.seconds_since_heartbeat, 1e9)),
+                        flight_mode=s.mode, armed=s.armed,
+                        battery_voltage=float(s.battery_voltage),
+                        battery_remaining=float(s.battery_remaining))
+        m.header.stamp, m.header.frame_id = now, 'map'
+        m.position.x, m.position.y, m.position.z = (float(v) for v in s.position)
+        self.status_pub.publish(m)
+        c = dict(self.refusals.counts, phase=s.phase, link=s.link)
+        level = 0 if s.link == 'ok' and not s.error else 2
+        self.diag_pub.publish(diagnostics_msg(f'mavlink_bridge {self.drone_id}', c, now,
+                                              s.error or s.phase, level))
+
+    def destroy_node(self):
+        self.vehicle.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    run(MavlinkBridgeNode, args)
+
+
+if __name__ == '__main__':
+    main()

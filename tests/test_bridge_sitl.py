@@ -1,0 +1,83 @@
+"""mavlink_bridge flies a real ArduPilot Copter SITL as /drone_0, driven by any rclpy node:
+an EpisodeStart and Waypoints in, Observations from the vehicle's own positions out."""
+import math
+import os
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sitl import Sitl, find_binary, free_instances
+from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+
+from smog_common import qos
+from smog_common.grid import Grid
+
+BINARY, WHY = find_binary()
+pytestmark = pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}')
+EXE = os.path.join(os.environ.get('COLCON_PREFIX_PATH', '').split(':')[0] or 'ros2_ws/install',
+                   'smog_drone_sim', 'lib', 'smog_drone_sim', 'mavlink_bridge')
+RADIUS = 2.0
+
+
+def _spin_until(executor, predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        if predicate():
+            return
+    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+
+
+def test_bridge_flies_sitl_from_episode_start_and_waypoints():
+    (instance,) = free_instances(1)
+    with Sitl(instance, speedup=10) as sitl:
+        bridge = subprocess.Popen(
+            [EXE, '--ros-args', '-r', '__ns:=/drone_0', '-p', f'connection:={sitl.url()}',
+             '-p', f'arrival_radius_m:={RADIUS}', '-p', 'speed_m_s:=10.0'],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if not rclpy.ok():
+            rclpy.init()
+        node = rclpy.create_node(f'bridge_driver_{os.getpid()}')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        obs, status = [], []
+        node.create_subscription(Observation, '/drone_0/observation', obs.append, qos.EVENTS)
+        node.create_subscription(DroneStatus, '/drone_0/status', status.append, qos.STATUS)
+        start = node.create_publisher(EpisodeStart, '/smog/episode_start', qos.LATEST)
+        wp = node.create_publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
+        try:
+            _spin_until(executor, lambda: any(s.link_state == DroneStatus.LINK_OK
+                                              for s in status), 30, 'the link')
+            # The home is the centre of cell 0; start one cell east, then fly north and east.
+            start.publish(EpisodeStart(episode=0, drone_ids=['drone_0'], start_cells=[1],
+                                       budgets=[500.0]))
+            plan = [11, 12]
+            for step, cell in enumerate(plan, start=1):
+                _spin_until(executor, lambda s=step: len(obs) >= s, 90, f'observation {step - 1}')
+                wp.publish(Waypoint(drone_id='drone_0', episode=0, step=step, cell=cell))
+            _spin_until(executor, lambda: len(obs) >= 3, 90, 'the last observation')
+            wp.publish(Waypoint(drone_id='drone_0', episode=0, step=3, land=True))
+            _spin_until(executor, lambda: len(obs) >= 4, 30, 'the landing report')
+            _spin_until(executor, lambda: not status[-1].armed, 60, 'disarmed after landing')
+        finally:
+            bridge.terminate()
+            out = bridge.communicate(timeout=20)[0]
+            executor.shutdown()
+            node.destroy_node()
+        grid = Grid()
+        assert [o.cell for o in obs[:3]] == [1, 11, 12] and obs[3].landed, out
+        for o in obs[:3]:
+            cx, cy = grid.centre(o.cell)
+            # Reported positions, never targets: close to the centre but not exactly on it.
+            assert math.hypot(o.position.x - cx, o.position.y - cy) <= RADIUS, out
+            assert 0 <= o.ppm < 1e4
+        budgets = [o.budget_remaining for o in obs]
+        assert budgets[0] == 500.0  # the flight to the start cell is free
+        legs = -np.diff(budgets[:3])
+        assert np.all(legs >= 50.0 - 2 * RADIUS) and np.all(legs <= 50.0 * 1.3), (legs, out)
+        assert budgets[3] == budgets[2] and math.isnan(obs[3].ppm)
+        assert any(s.flight_mode == 'GUIDED' and s.armed for s in status)
+        assert bridge.returncode in (0, -15), out
