@@ -25,5 +25,6 @@ setup(
         'scenario_stats = smog_drone_sim.scenario_stats:main',
         'drone = smog_drone_sim.drone_node:main',
         'mavlink_bridge = smog_drone_sim.mavlink_bridge_node:main',
+        'sitl = smog_drone_sim.sitl:main',
     ]},
 )

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from smog_drone_sim.sitl import command as sitl_command
+
 __all__ = ['CMAC', 'Sitl', 'find_binary', 'free_instances', 'require_binary']
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -113,19 +115,15 @@ class Sitl:
     def url(self, serial: int = 0) -> str:
         return f'tcp:127.0.0.1:{self.port(serial)}'
 
-    def start(self, ready_timeout_s: float = 20.0) -> 'Sitl':
+    def start(self, ready_timeout_s: float = 20.0) -> Sitl:
         """Start the process and return once SERIAL0 accepts connections (the vehicle boots
         when the first client connects there)."""
         busy = [p for p in _ports(self.instance) if not _port_free(p)]
         if busy:
             raise RuntimeError(f'SITL instance {self.instance}: ports {busy} already in use')
         self.workdir = Path(tempfile.mkdtemp(prefix=f'smog_sitl{self.instance}_'))
-        cmd = [str(self.binary), '--model', self.model, '--speedup', str(self.speedup),
-               '-I', str(self.instance), '--sysid', str(self.sysid),
-               '--home', ','.join(f'{v:.8f}' for v in self.home), '-w']
-        defaults = _defaults_for(self.binary)
-        if defaults is not None:
-            cmd += ['--defaults', str(defaults)]
+        cmd = sitl_command(self.binary, self.instance, self.home, self.speedup, self.model,
+                           _defaults_for(self.binary))
         log = open(self.workdir / 'sitl.log', 'wb')
         # Own session: SIGSTOP/SIGKILL reach only this SITL, never the test runner.
         self.proc = subprocess.Popen(cmd, cwd=self.workdir, stdin=subprocess.DEVNULL,

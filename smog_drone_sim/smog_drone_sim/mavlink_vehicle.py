@@ -10,7 +10,8 @@ Behaviour, in MAVLink messages (ArduPilot Copter, as MAVROS and MAVProxy drive i
 - The bridge is MAVLink system `source_system` (245 by default; not 255, so a ground station
   keeps its usual id) and component MAV_COMP_ID_ONBOARD_COMPUTER, and sends HEARTBEAT
   (MAV_TYPE_ONBOARD_CONTROLLER) every `gcs_heartbeat_s`. ArduPilot's GCS failsafe watches
-  only MAV_GCS_SYSID (255 by default): set source_system=255 to make it watch the bridge.
+  only MAV_GCS_SYSID (SYSID_MYGCS before 4.7; 255 by default): set source_system=255 to
+  make it watch the bridge.
 - The vehicle is the first autopilot heard (HEARTBEAT from a component whose autopilot is
   not MAV_AUTOPILOT_INVALID), or `target_system`. On its first heartbeat the bridge asks
   for telemetry with MAV_CMD_SET_MESSAGE_INTERVAL (GLOBAL_POSITION_INT, SYS_STATUS) and for
@@ -42,9 +43,11 @@ Behaviour, in MAVLink messages (ArduPilot Copter, as MAVROS and MAVProxy drive i
   which ArduPilot never requires to be signed) and accepts unsigned messages on that link.
 
 Frames: targets and positions are in the ENU `map` frame, converted with `geo` through the
-map's geodetic origin. All drones of one map must share `map_origin`; by default it is the
-vehicle's home moved by (-resolution/2, -resolution/2), so that home is the centre of cell 0.
-Global targets make each vehicle's home (EKF origin) irrelevant to where it flies.
+map's geodetic origin. Positions come from GLOBAL_POSITION_INT, not LOCAL_POSITION_NED,
+which is relative to each vehicle's own EKF origin. All drones of one map must share
+`map_origin`; by default it is the vehicle's home moved by (-resolution/2, -resolution/2),
+so that home is the centre of cell 0. Global targets make each vehicle's home (EKF origin)
+irrelevant to where it flies.
 
 All times are wall-clock seconds (time.monotonic), whatever the SITL speedup.
 """
@@ -96,7 +99,8 @@ def signing_key_bytes(key) -> bytes:
 class VehicleConfig:
     """Settings of one vehicle link; times in wall seconds."""
 
-    url: str = 'tcp:127.0.0.1:5760'  # SITL instance i: tcp:127.0.0.1:<5760 + 10 i>; udpin:..., /dev/tty...
+    # pymavlink URL: SITL instance i is tcp:127.0.0.1:<5760 + 10 i>; also udpin:..., /dev/tty...
+    url: str = 'tcp:127.0.0.1:5760'
     baud: int = 57600  # serial links only
     map_origin: tuple[float, float, float] | None = None  # (lat, lon, alt AMSL); None: from home
     grid_resolution_m: float = 50.0  # only for the default map origin
@@ -125,7 +129,8 @@ class VehicleConfig:
 
     def __post_init__(self):
         if self.link_policy not in LINK_POLICIES:
-            raise ValueError(f'link_policy must be one of {LINK_POLICIES}, got {self.link_policy!r}')
+            raise ValueError(f'link_policy must be one of {LINK_POLICIES}, '
+                             f'got {self.link_policy!r}')
         if self.install_signing_key and self.signing_key is None:
             raise ValueError('install_signing_key needs a signing_key')
         for name in ('altitude_m', 'arrival_radius_m', 'telemetry_hz', 'gcs_heartbeat_s',
@@ -243,7 +248,7 @@ class MavlinkVehicle:
 
     # ---- the node's side: non-blocking -------------------------------------------------
 
-    def start(self) -> 'MavlinkVehicle':
+    def start(self) -> MavlinkVehicle:
         """Start the I/O thread (connecting happens there, so this returns at once)."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=f'mavlink {self.name}',

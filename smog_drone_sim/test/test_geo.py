@@ -4,8 +4,16 @@ import math
 import numpy as np
 import pytest
 
-from smog_drone_sim.geo import (A, Geodetic, ecef_to_geodetic, enu_to_geodetic, enu_to_ned,
-                                geodetic_to_ecef, geodetic_to_enu, ned_to_enu)
+from smog_drone_sim.geo import (
+    A,
+    Geodetic,
+    ecef_to_geodetic,
+    enu_to_geodetic,
+    enu_to_ned,
+    geodetic_to_ecef,
+    geodetic_to_enu,
+    ned_to_enu,
+)
 
 CMAC = Geodetic(-35.363261, 149.165230, 584.0)
 

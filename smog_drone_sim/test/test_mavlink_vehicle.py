@@ -89,7 +89,7 @@ class FakeCopter:
         while not self._stop.is_set():
             try:
                 conn, _ = self.server.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             with conn:
                 self._serve(conn)
@@ -108,7 +108,7 @@ class FakeCopter:
             mav.global_position_int_send(0, lat, lon, alt, 0, 0, 0, 0, 0)
             try:
                 data = conn.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -212,8 +212,8 @@ def sitls():
 
     def start(count=1, homes=None, speedup=10.0):
         homes = homes or [sitl.CMAC] * count
-        for i in sitl.free_instances(count):
-            started.append(sitl.Sitl(i, home=homes[len(started) % count], speedup=speedup))
+        for instance, home in zip(sitl.free_instances(count), homes):
+            started.append(sitl.Sitl(instance, home=home, speedup=speedup))
             started[-1].start()
         return started[-count:]
     sitl.require_binary()

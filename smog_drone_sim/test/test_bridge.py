@@ -1,0 +1,81 @@
+"""BridgeDrone (the slot protocol of a real vehicle) and the sitl starter, without a vehicle."""
+import math
+
+import numpy as np
+import pytest
+
+from smog_common.grid import Grid
+from smog_drone_sim import sitl
+from smog_drone_sim.bridge import BridgeDrone, Order
+from smog_drone_sim.geo import geodetic_to_enu
+
+GRID = Grid()
+TRUTH = np.arange(GRID.n, dtype=np.float64)
+
+
+def _started(budget=120.0):
+    d = BridgeDrone('drone_0', GRID, TRUTH, speed=5.0)
+    order = d.start(0, ['drone_0'], [1], [budget])
+    assert order == Order(0, 0, 1, False)
+    return d
+
+
+def test_readings_come_from_the_reported_position_and_the_flown_distance():
+    d = _started()
+    # Start cell: the flight there is free; the field is read where the vehicle is (cell 1).
+    r0 = d.arrived((76.0, 24.0, 10.0), leg_m=300.0)
+    assert (r0.step, r0.cell, r0.ppm, r0.budget_remaining) == (0, 1, 1.0, 120.0)
+    assert d.waypoint(0, 1, 11, False) == Order(0, 1, 11, False)
+    r1 = d.arrived((74.5, 76.2, 10.0), leg_m=53.0)  # a little more than the 50 m planned
+    assert (r1.cell, r1.ppm, r1.x, r1.y) == (11, 11.0, 74.5, 76.2)
+    assert r1.budget_remaining == pytest.approx(67.0)
+    # 67 m left pays one 50 m move, not the 70.7 m diagonal: the budget rule lands it.
+    land = d.waypoint(0, 2, 22, False)
+    assert land.land and land.step == 2
+    r2 = d.landed_reading(land, (74.5, 76.2, 10.0))
+    assert r2.landed and math.isnan(r2.ppm) and r2.budget_remaining == pytest.approx(67.0)
+
+
+def test_orders_are_keyed_and_refused_like_the_simulated_drone():
+    d = _started()
+    assert d.waypoint(0, 1, 11, False).kind == 'busy'  # still flying to the start
+    d.arrived((75.0, 25.0, 10.0), 0.0)
+    assert d.waypoint(0, 2, 11, False).kind == 'future'
+    assert d.waypoint(1, 1, 11, False).kind == 'future'
+    d.waypoint(0, 1, 11, False)
+    assert d.waypoint(0, 1, 11, False).kind == 'duplicate'  # a replay while flying it
+    d.arrived((75.0, 75.0, 10.0), 50.0)
+    assert d.waypoint(0, 1, 11, False).kind == 'duplicate'
+    illegal = d.waypoint(0, 2, 11, False)  # its own cell: not a move
+    assert illegal.land and illegal.illegal
+
+
+def test_an_off_map_position_is_an_error_not_a_reading():
+    d = _started()
+    with pytest.raises(ValueError):
+        d.arrived((-500.0, 25.0, 10.0), 0.0)
+
+
+def test_sitl_home_is_the_centre_of_its_cell_and_the_command_line(tmp_path):
+    home = sitl.home_of(sitl.DEFAULT_ORIGIN, GRID, 12)
+    e, n, _ = geodetic_to_enu(sitl.DEFAULT_ORIGIN, home[0], home[1], home[2])
+    assert (e, n) == pytest.approx(tuple(GRID.centre(12)), abs=1e-6)
+    binary = tmp_path / 'arducopter'
+    binary.write_text('#!/bin/sh\n')
+    binary.chmod(0o755)
+    (tmp_path / 'copter.parm').write_text('')
+    cmd = sitl.command(binary, 2, home, speedup=10)
+    assert cmd[:9] == [str(binary), '--model', '+', '--speedup', '10', '-I', '2', '--sysid', '3']
+    assert cmd[-2:] == ['--defaults', str(tmp_path / 'copter.parm')]
+
+
+def test_sitl_binary_is_a_setting_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.delenv('SMOG_SITL_BINARY', raising=False)
+    monkeypatch.setenv('PATH', str(tmp_path))
+    with pytest.raises(FileNotFoundError, match='sitl_binary'):
+        sitl.find_binary()
+    with pytest.raises(FileNotFoundError, match='not an executable'):
+        sitl.find_binary(str(tmp_path / 'missing'))
+    monkeypatch.setenv('SMOG_SITL_BINARY', str(tmp_path / 'nope'))
+    with pytest.raises(FileNotFoundError, match='SMOG_SITL_BINARY'):
+        sitl.find_binary()
