@@ -39,7 +39,7 @@ import platform
 import statistics
 import sys
 import time
-from typing import Callable, Dict, List
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -74,7 +74,7 @@ def env_steps_per_second(step_fn: Callable[[], object], min_seconds: float = 2.0
             return n / dt
 
 
-# ============================================================================ per-agent loop reference
+# ================================================================ per-agent loop reference
 class LoopC51:
     """The obvious implementation: one independent C51 learner per agent, trained one after
     the other (CleanRL c51.py style networks and update, plus legal-action masks)."""
@@ -123,11 +123,12 @@ class LoopC51:
             out[i].index_add_(0, up[i].long(), d_up[i])
         return out
 
-    def update(self, batch: Dict[str, np.ndarray]) -> np.ndarray:
+    def update(self, batch: dict[str, np.ndarray]) -> np.ndarray:
         cfg, k = self.cfg, self.k
         losses = []
         for i in range(self.n):
-            t = lambda key, dt=torch.float32: torch.as_tensor(batch[key][i], device=self.device).to(dt)
+            def t(key, dt=torch.float32, i=i):
+                return torch.as_tensor(batch[key][i], device=self.device).to(dt)
             obs, next_obs = t("obs"), t("next_obs")
             act, rew = t("actions", torch.int64), t("rewards")
             mask, done = t("next_masks", torch.bool), t("dones", torch.bool)
@@ -184,7 +185,7 @@ def time_block(update, rb, batch_size, n_updates, device) -> float:
     return n_updates / (time.perf_counter() - t0)
 
 
-def build_variants(args, cfg) -> Dict[str, Callable]:
+def build_variants(args, cfg) -> dict[str, Callable]:
     n, d, a, dev = args.n_agents, args.obs_dim, args.n_actions, args.device
     batched = BatchedC51(n, d, a, cfg, device=dev, seed=0)
     full = BatchedC51(n, d, a, cfg, device=dev, seed=0)
@@ -211,14 +212,14 @@ def build_variants(args, cfg) -> Dict[str, Callable]:
     return variants
 
 
-def run(args) -> List[dict]:
+def run(args) -> list[dict]:
     cfg = C51Config(batch_size=args.batch)
     rb = make_replay(args.n_agents, args.obs_dim, args.n_actions, args.replay_size)
     variants = build_variants(args, cfg)
     rows = []
     for threads in args.thread_list:
         torch.set_num_threads(threads)
-        for name, upd in variants.items():  # warm-up (allocator, MKL/oneDNN kernels)
+        for upd in variants.values():  # warm-up (allocator, MKL/oneDNN kernels)
             for _ in range(args.warmup):
                 upd(rb.sample(args.batch))
         rates = {name: [] for name in variants}

@@ -100,12 +100,16 @@ The atoms must cover the per-agent *discounted return*, not the per-step reward.
   split: R_t/N; difference rewards: R_t * c_i with c_i around 1/N).  On the default
   surrogate (mean field ~14 ppm, alpha 0.1..0.7) that is a few ppm, so TF-Agents' +-10 covers
   it with room for negative (deteriorating) steps.
-* GT reward (paper eq. 8): each step is <= 1 and can be negative; returns grow with the
+* GT reward (paper eq. 10): each step is <= 1 and can be negative; returns grow with the
   number of slots T per episode: use `support_bounds(r_min, r_max, gamma, horizon=T)` and
   `config.replace(v_min=..., v_max=...)`, or rescale rewards with `reward_scale`.
 Returns outside [v_min, v_max] are clipped onto the end atoms (biased, never unstable).
 
 Checkpoints: `save(path)` / `BatchedC51.load(path, device)` (see `save`).
+
+`Learner` is the per-step schedule around the networks and a replay buffer (warm-up
+exploration, storing transitions, an update every `train_every` steps): the offline trainer
+drives it from its env loop, and anything that builds transitions itself can drive it alike.
 """
 
 from __future__ import annotations
@@ -115,21 +119,22 @@ import dataclasses
 import hashlib
 import io
 import math
-import os
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Optional
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .replay import CheckpointError, as_bool_mask
+from .checkpoint import CheckpointError, check_format, write_atomic
+from .replay import MultiAgentReplayBuffer, as_bool_mask
 
 __all__ = [
-    "C51Config", "BatchedC51", "CheckpointError", "categorical_projection", "support_bounds",
-    "linear_epsilon",
+    "C51Config", "BatchedC51", "Learner", "CheckpointError", "categorical_projection",
+    "support_bounds", "linear_epsilon",
 ]
 
 CHECKPOINT_FORMAT = "smog_planner.c51.BatchedC51"
@@ -144,12 +149,12 @@ _CLIP_MODES = ("per_variable", "per_agent_global")
 class C51Config:
     """Hyper-parameters of the independent C51 learners (see the module docstring for sources)."""
 
-    hidden: Tuple[int, ...] = (128, 64)
+    hidden: tuple[int, ...] = (128, 64)
     n_atoms: int = 51
     v_min: float = -10.0
     v_max: float = 10.0
     lr: float = 1e-5
-    adam_betas: Tuple[float, float] = (0.9, 0.999)
+    adam_betas: tuple[float, float] = (0.9, 0.999)
     adam_eps: float = 1e-8
     batch_size: int = 128
     buffer_capacity: int = 300_000
@@ -173,7 +178,8 @@ class C51Config:
             errs.append(f"hidden must be non-empty positive sizes, got {self.hidden}")
         if self.n_atoms < 2:
             errs.append(f"n_atoms must be >= 2, got {self.n_atoms}")
-        if not (math.isfinite(self.v_min) and math.isfinite(self.v_max) and self.v_max > self.v_min):
+        if not (math.isfinite(self.v_min) and math.isfinite(self.v_max)
+                and self.v_max > self.v_min):
             errs.append(f"need finite v_min < v_max, got {self.v_min}, {self.v_max}")
         if not self.lr > 0:
             errs.append(f"lr must be > 0, got {self.lr}")
@@ -201,12 +207,13 @@ class C51Config:
         if errs:
             raise ValueError("invalid C51Config: " + "; ".join(errs))
 
-    def replace(self, **changes) -> "C51Config":
+    def replace(self, **changes) -> C51Config:
         return dataclasses.replace(self, **changes)
 
     def epsilon(self, env_step: int) -> float:
         """Exploration rate after `env_step` environment steps (linear decay, then constant)."""
-        return linear_epsilon(self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps, env_step)
+        return linear_epsilon(self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps,
+                              env_step)
 
     @property
     def delta_z(self) -> float:
@@ -214,13 +221,14 @@ class C51Config:
 
     def support(self) -> np.ndarray:
         """The atoms z_0..z_{K-1} (float32), equally spaced on [v_min, v_max]."""
-        return np.linspace(self.v_min, self.v_max, self.n_atoms, dtype=np.float64).astype(np.float32)
+        z = np.linspace(self.v_min, self.v_max, self.n_atoms, dtype=np.float64)
+        return z.astype(np.float32)
 
-    def to_dict(self) -> Dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: Dict[str, Any]) -> "C51Config":
+    def from_dict(cls, d: dict[str, Any]) -> C51Config:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:
@@ -238,7 +246,7 @@ def linear_epsilon(start: float, end: float, decay_steps: int, step: int) -> flo
 
 
 def support_bounds(r_min: float, r_max: float, gamma: float, horizon: Optional[int] = None,
-                   margin: float = 0.0) -> Tuple[float, float]:
+                   margin: float = 0.0) -> tuple[float, float]:
     """Support bounds that cover every discounted return of per-step rewards in [r_min, r_max]
     over at most `horizon` steps (infinite horizon if None; needs gamma < 1 then).
 
@@ -298,8 +306,9 @@ class BatchedC51:
         seed: seed of the weight initialisation (each agent gets different initial weights).
         dtype: torch.float32 (default) or torch.float64 (for exactness checks).
 
-    Attributes: `train_step` (updates done), `env_step` (free counter for the trainer's epsilon
-    schedule; saved in checkpoints), `metadata` (a dict of plain values saved with the model).
+    Attributes: `train_step` (updates done), `env_step` (transitions seen, counted by `Learner`
+    for its schedule; saved in checkpoints), `metadata` (a dict of plain values saved with the
+    model).
     """
 
     #: evaluate the online last layer only for the taken actions (same maths, much cheaper).
@@ -345,7 +354,8 @@ class BatchedC51:
         # row is the bias, so that the full target forward is a single bmm with a ones column
         # appended to the input (no separate bias pass over the N*B*A*K logits).
         hdim = sizes[-1]
-        self._target_out = torch.empty(n, hdim + 1, self.n_actions * k, device=self.device, dtype=dtype)
+        self._target_out = torch.empty(n, hdim + 1, self.n_actions * k, device=self.device,
+                                       dtype=dtype)
         self.target_params = [p.detach().clone() for p in self.params[:-2]] + [
             self._target_out[:, :hdim], self._target_out[:, hdim:]]
         self.update_target(tau=1.0)
@@ -356,11 +366,11 @@ class BatchedC51:
         self._tiny = torch.finfo(dtype).tiny * 2.0 ** 24
         self.train_step = 0
         self.env_step = 0
-        self.metadata: Dict[str, Any] = {}
+        self.metadata: dict[str, Any] = {}
 
     # ---------------------------------------------------------------- helpers
     @property
-    def param_names(self) -> Tuple[str, ...]:
+    def param_names(self) -> tuple[str, ...]:
         return tuple(f"{kind}{i}" for i in range(len(self.layer_sizes) - 1) for kind in ("w", "b"))
 
     def _t(self, x, dtype=None) -> torch.Tensor:
@@ -496,7 +506,7 @@ class BatchedC51:
         tz = cfg.reward_scale * rewards[..., None] + discount[..., None] * self.support
         return categorical_projection(tz, p_star, cfg.v_min, cfg.v_max)
 
-    def _batch(self, batch: Dict[str, Any]):
+    def _batch(self, batch: dict[str, Any]):
         n, a = self.n_agents, self.n_actions
         try:
             obs, next_obs = self._t(batch["obs"]), self._t(batch["next_obs"])
@@ -509,7 +519,8 @@ class BatchedC51:
         self._check_obs(obs)
         bsz = obs.shape[1]
         if next_obs.shape != obs.shape:
-            raise ValueError(f"next_obs shape {tuple(next_obs.shape)} != obs shape {tuple(obs.shape)}")
+            raise ValueError(f"next_obs shape {tuple(next_obs.shape)} != obs shape "
+                             f"{tuple(obs.shape)}")
         for name, t, shp in (("actions", actions, (n, bsz)), ("rewards", rewards, (n, bsz)),
                              ("next_masks", next_masks, (n, bsz, a)), ("dones", dones, (n, bsz))):
             if tuple(t.shape) != shp:
@@ -522,14 +533,14 @@ class BatchedC51:
             raise ValueError("a non-terminal transition has no legal next action")
         return obs, actions, rewards, next_obs, next_masks, dones
 
-    def loss(self, batch: Dict[str, Any]) -> torch.Tensor:
+    def loss(self, batch: dict[str, Any]) -> torch.Tensor:
         """Per-agent C51 loss (N,) with graph (cross-entropy, mean over the batch)."""
         obs, actions, rewards, next_obs, next_masks, dones = self._batch(batch)
         target = self.target_distribution(rewards, next_obs, next_masks, dones)
         logp = F.log_softmax(self._chosen_logits(self.params, obs, actions), dim=-1)
         return -(target * logp).sum(-1).mean(-1)
 
-    def update(self, batch: Dict[str, Any]) -> Dict[str, Any]:
+    def update(self, batch: dict[str, Any]) -> dict[str, Any]:
         """One training step of all N agents on an agent-major batch.
 
         batch: dict with obs (N, B, obs_dim), actions (N, B) int, rewards (N, B),
@@ -548,7 +559,7 @@ class BatchedC51:
             raise FloatingPointError(f"C51 loss is not finite for agents "
                                      f"{torch.nonzero(~torch.isfinite(loss)).flatten().tolist()}")
         self.optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()                                        # SUM over agents: see module doc
+        loss.sum().backward()                          # SUM over agents: see module doc
         grad_norm = self._clip_gradients()
         self.optimizer.step()
         self.train_step += 1
@@ -570,12 +581,14 @@ class BatchedC51:
         """Per-agent gradient norms (N,), and clipping of each agent's own gradients."""
         n = self.n_agents
         grads = [p.grad for p in self.params]
-        norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1) for g in grads])  # (P, N)
-        total = torch.linalg.vector_norm(norms, dim=0)                                           # (N,)
+        norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1)
+                             for g in grads])                    # (P, N)
+        total = torch.linalg.vector_norm(norms, dim=0)           # (N,)
         clip = self.config.gradient_clipping
         if clip is not None:
             if self.config.gradient_clipping_mode == "per_variable":
-                # tf.clip_by_norm(g, c) = g * c / max(||g||, c), for each agent's slice of each variable
+                # tf.clip_by_norm(g, c) = g * c / max(||g||, c), for each agent's slice of
+                # each variable
                 for g, nv in zip(grads, norms):
                     scale = clip / torch.clamp(nv, min=clip)
                     g.mul_(scale.view(n, *([1] * (g.dim() - 1))))
@@ -627,7 +640,7 @@ class BatchedC51:
         return nn.Sequential(*layers)
 
     # ---------------------------------------------------------------- checkpoints
-    def state_dict(self) -> Dict[str, Any]:
+    def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-exactly, as plain tensors/containers (CPU)."""
         def cpu(x):
             if isinstance(x, torch.Tensor):
@@ -657,25 +670,19 @@ class BatchedC51:
         shapes, format version and `metadata`.
 
         File = 8-byte magic, payload length, SHA-256 of the payload, then a `torch.save`
-        payload of plain tensors/dicts (loadable with weights_only=True).  Written to
-        `path + '.tmp'` and renamed atomically.
+        payload of plain tensors/dicts (loadable with weights_only=True), written with
+        `checkpoint.write_atomic`.
         """
         buf = io.BytesIO()
         torch.save(self.state_dict(), buf)
         payload = buf.getvalue()
-        header = _HEADER.pack(_MAGIC, len(payload), hashlib.sha256(payload).digest())
-        tmp = os.fspath(path) + ".tmp"
-        with open(tmp, "wb") as f:
-            f.write(header)
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomic(path, _HEADER.pack(_MAGIC, len(payload), hashlib.sha256(payload).digest())
+                     + payload)
 
     @classmethod
     def load(cls, path: str, device="cpu", *, n_agents: Optional[int] = None,
              obs_dim: Optional[int] = None, n_actions: Optional[int] = None,
-             config: Optional[C51Config] = None) -> "BatchedC51":
+             config: Optional[C51Config] = None) -> BatchedC51:
         """Read a checkpoint written by `save` onto `device`.
 
         n_agents / obs_dim / n_actions / config: optional expectations of the caller; any
@@ -684,16 +691,14 @@ class BatchedC51:
         """
         state = _read_checkpoint(path)
         try:
-            if state.get("format") != CHECKPOINT_FORMAT:
-                raise CheckpointError(f"{path}: not a BatchedC51 checkpoint (format {state.get('format')!r})")
-            if state.get("version") != CHECKPOINT_VERSION:
-                raise CheckpointError(f"{path}: checkpoint version {state.get('version')} is not "
-                                      f"supported (expected {CHECKPOINT_VERSION})")
+            check_format(state, path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
+                         "BatchedC51 checkpoint")
             try:
                 cfg = C51Config.from_dict(dict(state["config"]))
             except (ValueError, TypeError) as e:
                 raise CheckpointError(f"{path}: bad config in checkpoint ({e})") from e
-            for name, want in (("n_agents", n_agents), ("obs_dim", obs_dim), ("n_actions", n_actions)):
+            for name, want in (("n_agents", n_agents), ("obs_dim", obs_dim),
+                               ("n_actions", n_actions)):
                 if want is not None and int(state[name]) != int(want):
                     raise CheckpointError(f"{path}: {name} mismatch: checkpoint has {state[name]}, "
                                           f"expected {want}")
@@ -714,10 +719,11 @@ class BatchedC51:
         except CheckpointError:
             raise
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise CheckpointError(f"{path}: inconsistent checkpoint ({type(e).__name__}: {e})") from e
+            raise CheckpointError(f"{path}: inconsistent checkpoint "
+                                  f"({type(e).__name__}: {e})") from e
         return obj
 
-    def _load_tensors(self, state: Dict[str, Any], path: str) -> None:
+    def _load_tensors(self, state: dict[str, Any], path: str) -> None:
         for key, dst in (("params", self.params), ("target_params", self.target_params)):
             src = state[key]
             if set(src) != set(self.param_names):
@@ -725,7 +731,8 @@ class BatchedC51:
                                       f"expected {list(self.param_names)}")
             for name, p in zip(self.param_names, dst):
                 t = src[name]
-                if not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(p.shape) or t.dtype != p.dtype:
+                if (not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(p.shape)
+                        or t.dtype != p.dtype):
                     raise CheckpointError(
                         f"{path}: {key}.{name} is {getattr(t, 'dtype', type(t))} "
                         f"{tuple(getattr(t, 'shape', ()))}, expected {p.dtype} {tuple(p.shape)}")
@@ -733,7 +740,8 @@ class BatchedC51:
                     p.copy_(t)
         opt = state["optimizer"]
         st = opt.get("state", {})
-        if len(opt.get("param_groups", [])) != 1 or len(opt["param_groups"][0]["params"]) != len(self.params):
+        groups = opt.get("param_groups", [])
+        if len(groups) != 1 or len(groups[0]["params"]) != len(self.params):
             raise CheckpointError(f"{path}: optimizer state does not match the network")
         for idx, s in st.items():
             p = self.params[int(idx)]
@@ -754,7 +762,7 @@ def _make_adam(params, cfg: C51Config) -> torch.optim.Adam:
         return torch.optim.Adam(params, **kw)
 
 
-def _read_checkpoint(path: str) -> Dict[str, Any]:
+def _read_checkpoint(path: str) -> dict[str, Any]:
     try:
         with open(path, "rb") as f:
             data = f.read()
@@ -780,3 +788,55 @@ def _read_checkpoint(path: str) -> Dict[str, Any]:
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: payload is not a dict")
     return state
+
+
+# ============================================================================ schedule
+class Learner:
+    """The per-step learning schedule of the independent C51 learners, whatever produces the
+    joint transitions (the offline trainer's env loop, or a node building them from messages).
+
+    * act: epsilon-greedy, with epsilon 1 (uniform over the legal actions) for the first
+      learning_starts steps, as TF-Agents' tutorial collects its initial steps with a random
+      policy; then config.epsilon(steps).
+    * observe: store the transition and count the step; every train_every steps, once the
+      buffer holds learning_starts transitions, update all agents on one sampled batch (the
+      target networks follow inside BatchedC51.update, every target_update_period updates).
+
+    The step count is the networks' env_step, so it is saved and restored with them; the
+    warm-up is by steps, the update condition by buffer fill, so a learner resumed with an
+    empty buffer explores as before but pauses its updates until the buffer refills.
+    """
+
+    def __init__(self, net: BatchedC51, replay: MultiAgentReplayBuffer):
+        shapes = ((net.n_agents, net.obs_dim, net.n_actions),
+                  (replay.n_agents, replay.obs_dim, replay.n_actions))
+        if shapes[0] != shapes[1]:
+            raise ValueError(f"networks (n_agents, obs_dim, n_actions) {shapes[0]} do not match "
+                             f"the replay buffer's {shapes[1]}")
+        self.net, self.replay = net, replay
+
+    @property
+    def steps(self) -> int:
+        """Transitions observed so far (all sessions)."""
+        return self.net.env_step
+
+    def epsilon(self) -> float:
+        """Exploration rate of the next step."""
+        cfg = self.net.config
+        return 1.0 if self.steps < cfg.learning_starts else cfg.epsilon(self.steps)
+
+    def act(self, obs, masks, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """Joint epsilon-greedy action (BatchedC51.act) and the epsilon it used."""
+        eps = self.epsilon()
+        return self.net.act(obs, masks, eps, rng), eps
+
+    def observe(self, obs, actions, rewards, next_obs, next_masks, done,
+                truncated=False) -> Optional[dict[str, Any]]:
+        """Take one joint transition (arguments as MultiAgentReplayBuffer.add); returns the
+        stats of the update it triggered (BatchedC51.update), or None."""
+        cfg = self.net.config
+        self.replay.add(obs, actions, rewards, next_obs, next_masks, done, truncated)
+        self.net.env_step += 1
+        if self.replay.size < cfg.learning_starts or self.steps % cfg.train_every:
+            return None
+        return self.net.update(self.replay.sample(cfg.batch_size))

@@ -11,7 +11,7 @@ update ignores it, which is exactly "truncated bootstraps".
 Layout and memory
 -----------------
 Arrays are preallocated once, agent-major, so that a sampled batch comes out already in the
-(N, B, ...) layout the batched learner consumes (no transpose/copy on the hot path):
+(N, B, ...) layout the batched learner consumes (no transpose on the hot path):
 
     obs, next_obs : (N, capacity, obs_dim) float32
     actions       : (N, capacity)          int32
@@ -32,19 +32,20 @@ Sampling is uniform with replacement (as TF-Agents' TFUniformReplayBuffer and SB
 from a `numpy.random.Generator` that is part of the buffer's saved state, so a run resumed
 from `save()`/`load()` draws exactly the batches the uninterrupted run would have drawn.
 
-Checkpoints are plain `.npz` files (no pickle: loaded with allow_pickle=False), written to a
-temporary file and renamed atomically.  Unreadable, truncated, corrupted (zip CRC) or
-inconsistent files raise `CheckpointError` with the reason.
+Checkpoints are plain `.npz` files (no pickle: loaded with allow_pickle=False), written with
+`checkpoint.write_atomic`.  Unreadable, truncated, corrupted (zip CRC) or inconsistent files
+raise `CheckpointError` with the reason.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import zipfile
-from typing import Dict, Optional
+from typing import Optional
 
 import numpy as np
+
+from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 
 __all__ = ["CheckpointError", "MultiAgentReplayBuffer", "BATCH_KEYS", "as_bool_mask"]
 
@@ -63,10 +64,6 @@ _DTYPES = {
     "dones": np.bool_,
     "truncated": np.bool_,
 }
-
-
-class CheckpointError(ValueError):
-    """A checkpoint (learner or replay) cannot be read or does not match what is expected."""
 
 
 def as_bool_mask(x, name: str = "mask") -> np.ndarray:
@@ -105,7 +102,7 @@ class MultiAgentReplayBuffer:
         self.capacity = int(capacity)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         n, c = self.n_agents, self.capacity
-        self._data: Dict[str, np.ndarray] = {
+        self._data: dict[str, np.ndarray] = {
             "obs": np.zeros((n, c, self.obs_dim), np.float32),
             "actions": np.zeros((n, c), np.int32),
             "rewards": np.zeros((n, c), np.float32),
@@ -185,7 +182,8 @@ class MultiAgentReplayBuffer:
             raise ValueError(f"rewards must have shape ({t}, {n}), got {rewards.shape}")
         next_masks_in = as_bool_mask(next_masks, "next_masks")
         if next_masks_in.shape != (t, n, a):
-            raise ValueError(f"next_masks must have shape ({t}, {n}, {a}), got {next_masks_in.shape}")
+            raise ValueError(f"next_masks must have shape ({t}, {n}, {a}), "
+                             f"got {next_masks_in.shape}")
         dones = self._flags(dones, t, "dones")
         truncated = (np.zeros((t, n), np.bool_) if truncated is None
                      else self._flags(truncated, t, "truncated"))
@@ -196,8 +194,9 @@ class MultiAgentReplayBuffer:
             return
         if t > self.capacity:  # only the newest `capacity` survive; same slots as T single adds
             cut = t - self.capacity
-            obs, actions_i, rewards, next_obs = obs[cut:], actions_i[cut:], rewards[cut:], next_obs[cut:]
-            next_masks_in, dones, truncated = next_masks_in[cut:], dones[cut:], truncated[cut:]
+            obs, actions_i, rewards = obs[cut:], actions_i[cut:], rewards[cut:]
+            next_obs, next_masks_in = next_obs[cut:], next_masks_in[cut:]
+            dones, truncated = dones[cut:], truncated[cut:]
             self._ptr = int((self._ptr + cut) % self.capacity)
             self.total_added += cut
             t = self.capacity
@@ -223,11 +222,13 @@ class MultiAgentReplayBuffer:
         if x.shape == (t,):
             x = np.repeat(x[:, None], self.n_agents, axis=1)
         if x.shape != (t, self.n_agents):
-            raise ValueError(f"{name} must have shape ({t},) or ({t}, {self.n_agents}), got {x.shape}")
+            raise ValueError(f"{name} must have shape ({t},) or ({t}, {self.n_agents}), "
+                             f"got {x.shape}")
         return x
 
     # ------------------------------------------------------------------ reading
-    def sample(self, batch_size: int, rng: Optional[np.random.Generator] = None) -> Dict[str, np.ndarray]:
+    def sample(self, batch_size: int,
+               rng: Optional[np.random.Generator] = None) -> dict[str, np.ndarray]:
         """Uniformly sample `batch_size` joint transitions (with replacement).
 
         Returns a dict with keys `BATCH_KEYS`, agent-major: obs (N, B, obs_dim) float32,
@@ -253,6 +254,7 @@ class MultiAgentReplayBuffer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_meta(self) -> dict:
+        """The JSON metadata saved next to the arrays: format, shapes, ring state, RNG state."""
         return {
             "format": REPLAY_FORMAT, "version": REPLAY_FORMAT_VERSION,
             "n_agents": self.n_agents, "obs_dim": self.obs_dim, "n_actions": self.n_actions,
@@ -261,22 +263,14 @@ class MultiAgentReplayBuffer:
         }
 
     def save(self, path: str) -> None:
-        """Write the buffer (valid slots only, plus ring pointer and RNG state) to `path` (.npz).
-
-        Written to `path + '.tmp'` then renamed, so a crash never leaves a half-written
-        checkpoint under `path`.  `np.savez` appends '.npz' when missing, so give the full name.
-        """
+        """Write the buffer (valid slots only, plus ring pointer and RNG state) to `path`, an
+        .npz file under exactly that name (atomically: a crash never leaves half a file)."""
         meta = json.dumps(self.state_meta())
         arrays = {k: v[:, : self._size] for k, v in self._data.items()}
-        tmp = path + ".tmp"
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(meta), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomic(path, lambda f: np.savez(f, meta=np.array(meta), **arrays))
 
     @classmethod
-    def load(cls, path: str, *, expect: Optional[dict] = None) -> "MultiAgentReplayBuffer":
+    def load(cls, path: str, *, expect: Optional[dict] = None) -> MultiAgentReplayBuffer:
         """Read a buffer written by `save`.
 
         expect: optional dict with any of n_agents / obs_dim / n_actions / capacity that the
@@ -288,7 +282,8 @@ class MultiAgentReplayBuffer:
                 files = set(z.files)
                 missing = ({"meta"} | set(_DTYPES)) - files
                 if missing:
-                    raise CheckpointError(f"{path}: not a replay checkpoint (missing {sorted(missing)})")
+                    raise CheckpointError(f"{path}: not a replay checkpoint "
+                                          f"(missing {sorted(missing)})")
                 meta = json.loads(str(z["meta"]))
                 arrays = {k: z[k] for k in _DTYPES}
         except CheckpointError:
@@ -297,11 +292,7 @@ class MultiAgentReplayBuffer:
             raise CheckpointError(f"{path}: no such file") from None
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
             raise CheckpointError(f"{path}: unreadable or corrupt replay checkpoint ({e})") from e
-        if not isinstance(meta, dict) or meta.get("format") != REPLAY_FORMAT:
-            raise CheckpointError(f"{path}: not a replay checkpoint (format {meta.get('format')!r})")
-        if meta.get("version") != REPLAY_FORMAT_VERSION:
-            raise CheckpointError(f"{path}: replay format version {meta.get('version')} "
-                                  f"is not supported (expected {REPLAY_FORMAT_VERSION})")
+        check_format(meta, path, REPLAY_FORMAT, REPLAY_FORMAT_VERSION, "replay checkpoint")
         try:
             n, d, a, c = (int(meta[k]) for k in ("n_agents", "obs_dim", "n_actions", "capacity"))
             size, ptr, total = int(meta["size"]), int(meta["ptr"]), int(meta["total_added"])
@@ -312,24 +303,22 @@ class MultiAgentReplayBuffer:
             if k not in ("n_agents", "obs_dim", "n_actions", "capacity"):
                 raise ValueError(f"unknown expectation {k!r}")
             if int(meta[k]) != int(v):
-                raise CheckpointError(f"{path}: {k} mismatch: checkpoint has {meta[k]}, expected {v}")
+                raise CheckpointError(f"{path}: {k} mismatch: checkpoint has {meta[k]}, "
+                                      f"expected {v}")
         if not (0 <= size <= c and 0 <= ptr < max(c, 1) and (size == c or ptr == size % c)):
-            raise CheckpointError(f"{path}: inconsistent ring state size={size} ptr={ptr} capacity={c}")
+            raise CheckpointError(f"{path}: inconsistent ring state size={size} ptr={ptr} "
+                                  f"capacity={c}")
         shapes = {"obs": (n, size, d), "next_obs": (n, size, d), "actions": (n, size),
                   "rewards": (n, size), "next_masks": (n, size, a), "dones": (n, size),
                   "truncated": (n, size)}
         for k, shp in shapes.items():
             if arrays[k].shape != shp:
-                raise CheckpointError(f"{path}: array {k} has shape {arrays[k].shape}, expected {shp}")
+                raise CheckpointError(f"{path}: array {k} has shape {arrays[k].shape}, "
+                                      f"expected {shp}")
             if arrays[k].dtype != _DTYPES[k]:
                 raise CheckpointError(f"{path}: array {k} has dtype {arrays[k].dtype}, "
                                       f"expected {np.dtype(_DTYPES[k])}")
-        try:
-            bg = getattr(np.random, rng_state["bit_generator"])()
-            bg.state = rng_state
-        except (AttributeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"{path}: bad RNG state ({e})") from e
-        buf = cls(n, d, a, capacity=c, rng=np.random.Generator(bg))
+        buf = cls(n, d, a, capacity=c, rng=restore_rng(rng_state, path))
         for k in _DTYPES:
             buf._data[k][:, :size] = arrays[k]
         buf._size, buf._ptr, buf.total_added = size, ptr, total

@@ -10,8 +10,15 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smog_planner.c51 import (BatchedC51, C51Config, CheckpointError, categorical_projection,
-                              linear_epsilon, support_bounds)
+from smog_planner.c51 import (
+    BatchedC51,
+    C51Config,
+    CheckpointError,
+    Learner,
+    categorical_projection,
+    linear_epsilon,
+    support_bounds,
+)
 from smog_planner.replay import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
@@ -97,7 +104,8 @@ class RefAgent:
                 torch.nn.utils.clip_grad_norm_(ps, c.gradient_clipping)
             else:  # tf.clip_by_norm per variable
                 for p in ps:
-                    p.grad.mul_(c.gradient_clipping / max(p.grad.norm().item(), c.gradient_clipping))
+                    clip = c.gradient_clipping
+                    p.grad.mul_(clip / max(p.grad.norm().item(), clip))
         self.opt.step()
         self.steps += 1
         if self.steps % c.target_update_period == 0:
@@ -318,7 +326,7 @@ def test_act_rng_use_is_reproducible_and_errors_are_clear():
         m.act(np.zeros((N, D + 1)), np.ones((N, A), bool), 0.0, np.random.default_rng(0))
 
 
-# ---------------------------------------------------------------------------- batching = independence
+# ------------------------------------------------------------------------ batching = independence
 def test_batched_forward_equals_separate_sequential_networks():
     m = BatchedC51(N, D, A, seed=5)
     x = torch.randn(N, 9, D)
@@ -411,7 +419,7 @@ def test_each_agent_learns_only_from_its_own_reward_column():
         m = BatchedC51(N, D, A, C51Config(lr=1e-3), seed=16)
         m.update(b)
         ms.append(m)
-    for li, (p1, p2) in enumerate(zip(ms[0].params, ms[1].params)):
+    for p1, p2 in zip(ms[0].params, ms[1].params):
         assert torch.equal(p1[0], p2[0]) and torch.equal(p1[2], p2[2])
     assert not torch.equal(ms[0].params[-2][1], ms[1].params[-2][1])
 
@@ -459,6 +467,49 @@ def test_replay_batch_feeds_update():
     assert out["grad_norm"].shape == (N,) and out["q_taken"].shape == (N,)
 
 
+
+# ---------------------------------------------------------------------------- Learner schedule
+def _transition(rng):
+    masks = np.ones((N, A), bool)
+    return (rng.normal(size=(N, D)), rng.integers(0, A, N), rng.normal(size=N),
+            rng.normal(size=(N, D)), masks, rng.random() < 0.2)
+
+
+def test_learner_schedule_warm_up_train_every_and_target_updates():
+    cfg = C51Config(hidden=(16,), n_atoms=11, batch_size=8, learning_starts=5, train_every=2,
+                    target_update_period=2, epsilon_start=0.5, epsilon_end=0.1,
+                    epsilon_decay_steps=10)
+    lr = Learner(BatchedC51(N, D, A, cfg, seed=0), MultiAgentReplayBuffer(N, D, A, 100, seed=1))
+    rng = np.random.default_rng(2)
+    eps, updated, targets = [], [], []
+    for _ in range(12):
+        actions, e = lr.act(rng.normal(size=(N, D)), np.ones((N, A), bool), rng)
+        assert actions.shape == (N,)
+        eps.append(e)
+        u = lr.observe(*_transition(rng))
+        updated.append(u is not None)
+        if u is not None:
+            targets.append(u["target_updated"])
+    # epsilon 1 for the first learning_starts steps, then the config's schedule at that step
+    assert eps == [1.0] * 5 + [cfg.epsilon(s) for s in range(5, 12)]
+    # an update after steps 6, 8, 10, 12 (every train_every once 5 transitions are stored)
+    assert [i + 1 for i, u in enumerate(updated) if u] == [6, 8, 10, 12]
+    assert targets == [False, True, False, True] and lr.net.train_step == 4
+    assert lr.steps == lr.net.env_step == lr.replay.total_added == 12
+
+
+def test_learner_resumed_with_an_empty_buffer_pauses_updates():
+    cfg = C51Config(hidden=(16,), n_atoms=11, batch_size=8, learning_starts=3)
+    net = BatchedC51(N, D, A, cfg, seed=0)
+    net.env_step = 50  # as loaded from a checkpoint without its replay buffer
+    lr = Learner(net, MultiAgentReplayBuffer(N, D, A, 100, seed=1))
+    rng = np.random.default_rng(3)
+    assert lr.epsilon() == cfg.epsilon(50)  # no second warm-up of exploration
+    assert [lr.observe(*_transition(rng)) is None for _ in range(4)] == [True, True, False, False]
+    with pytest.raises(ValueError, match="replay buffer"):
+        Learner(net, MultiAgentReplayBuffer(N, D + 1, A, 10))
+
+
 # ---------------------------------------------------------------------------- checkpoints
 def make_trained(tmp_path=None, steps=4):
     cfg = C51Config(hidden=(16, 8), n_atoms=11, lr=1e-3, gradient_clipping=1.0)
@@ -482,10 +533,11 @@ def test_checkpoint_round_trip_is_bit_exact(tmp_path):
     obs = rng.normal(size=(N, 5, D)).astype(np.float32)
     assert np.array_equal(m.q_values(obs), m2.q_values(obs))
     assert np.array_equal(m.q_values(obs, target=True), m2.q_values(obs, target=True))
-    for _ in range(3):  # the continued runs stay identical (Adam state, step counter, target timing)
+    for _ in range(3):  # continued runs stay identical (Adam state, step counter, target timing)
         b = random_batch(rng)
         o1, o2 = m.update(b), m2.update(b)
-        assert np.array_equal(o1["loss"], o2["loss"]) and o1["target_updated"] == o2["target_updated"]
+        assert np.array_equal(o1["loss"], o2["loss"])
+        assert o1["target_updated"] == o2["target_updated"]
     for p1, p2 in zip(m.params + m.target_params, m2.params + m2.target_params):
         assert torch.equal(p1, p2)
 
@@ -505,7 +557,9 @@ def test_checkpoint_expectations_and_config_mismatch(tmp_path):
 
 def _resave(path, state):
     """Write a (deliberately inconsistent) state with a valid container."""
-    import hashlib, io
+    import hashlib
+    import io
+
     from smog_planner import c51 as mod
     buf = io.BytesIO()
     torch.save(state, buf)
@@ -571,7 +625,8 @@ def test_learns_two_agent_chain_with_masks():
     eye = np.eye(3, dtype=np.float32)
 
     def obs(state):
-        return np.stack([np.concatenate([eye[state], np.eye(2, dtype=np.float32)[i]]) for i in range(n)])
+        return np.stack([np.concatenate([eye[state], np.eye(2, dtype=np.float32)[i]])
+                         for i in range(n)])
 
     legal = {0: [True, True, True], 1: [True, False, False], 2: [False, True, True]}
     r2 = {(1, 0): [1.0, 0.0], (2, 1): [0.2, 0.8], (2, 2): [0.5, 0.3]}

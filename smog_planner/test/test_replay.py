@@ -208,6 +208,11 @@ def test_load_errors_are_clear(tmp_path):
         MultiAgentReplayBuffer.load(path, expect={"n_actions": A + 1})
     with pytest.raises(CheckpointError, match="capacity mismatch"):
         MultiAgentReplayBuffer.load(path, expect={"capacity": 21})
+    with np.load(path, allow_pickle=False) as z:  # the arrays, with metadata that is no dict
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+    np.savez(str(tmp_path / "list.npz"), meta=np.array("[1, 2]"), **arrays)
+    with pytest.raises(CheckpointError, match=r"not a replay checkpoint \(format 'list'\)"):
+        MultiAgentReplayBuffer.load(str(tmp_path / "list.npz"))
 
 
 def _rewrite(path, out, meta_changes=None, array_changes=None):

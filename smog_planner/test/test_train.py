@@ -16,8 +16,17 @@ from smog_planner.c51 import BatchedC51, CheckpointError, support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
 from smog_planner.replay import MultiAgentReplayBuffer
-from smog_planner.train import (METRIC_COLUMNS, TrainConfig, evaluate, main, plot_curves, preset,
-                                read_metrics, support_for, train)
+from smog_planner.train import (
+    METRIC_COLUMNS,
+    TrainConfig,
+    Trainer,
+    evaluate,
+    preset,
+    read_metrics,
+    support_for,
+    train,
+)
+from smog_planner.train_cli import main, plot_curves
 
 
 def _rows(path):
@@ -81,7 +90,8 @@ def test_resume_continues_exactly(quick, tmp_path):
     assert s2["start_step"] == 152 and s2["step"] == 300
     # same metrics (the end-of-run row at 152 was dropped) and same networks/buffer
     strip = lambda rows: [r[:-1] for r in rows]  # noqa: E731  (wall time differs)
-    assert strip(_rows(tmp_path / "part" / "metrics.csv")) == strip(_rows(os.path.join(cfg.out, "metrics.csv")))
+    assert (strip(_rows(tmp_path / "part" / "metrics.csv"))
+            == strip(_rows(os.path.join(cfg.out, "metrics.csv"))))
     a = BatchedC51.load(os.path.join(cfg.out, "checkpoint.pt"))
     b = BatchedC51.load(str(tmp_path / "part" / "checkpoint.pt"))
     assert a.train_step == b.train_step == 201 and a.env_step == b.env_step == 300
@@ -92,6 +102,28 @@ def test_resume_continues_exactly(quick, tmp_path):
     for k in ("obs", "actions", "rewards", "dones"):
         np.testing.assert_array_equal(ra.get(k), rb.get(k))
     assert ra.rng.bit_generator.state == rb.rng.bit_generator.state
+
+
+
+def test_trainer_driven_by_hand_matches_train(quick, tmp_path):
+    """Trainer.fresh / step / save / resume / run: the same learners as one train() call."""
+    cfg, _, _ = quick
+    part = cfg.replace(out=str(tmp_path / "hand"), baselines=False)
+    t = Trainer.fresh(part, log=lambda s: None)
+    assert t.steps == 0 and [r["step"] for r in read_metrics(t.files.metrics)] == [0]
+    updates = [t.step() for _ in range(101)]
+    assert [u is None for u in updates[98:]] == [True, False, False]  # learning_starts 100
+    t.save()
+    r = Trainer.resume(part, log=lambda s: None)
+    assert r.steps == r.start_step == 101 and r.learner.replay.size == 101
+    assert r.state.episode == t.state.episode and r.state.tally == t.state.tally
+    assert r.state.explore_rng.bit_generator.state == t.state.explore_rng.bit_generator.state
+    assert r.run()["step"] == 300
+    a = BatchedC51.load(os.path.join(cfg.out, "checkpoint.pt"))
+    b = BatchedC51.load(r.files.checkpoint)
+    assert a.train_step == b.train_step == 201
+    for p, q in zip(a.params + a.target_params, b.params + b.target_params):
+        assert torch.equal(p, q)
 
 
 def test_checkpoint_plays_through_make_policy(quick):
@@ -197,7 +229,8 @@ def test_cli_prints_config_and_summary(tmp_path, capsys):
                "--no-baselines", "--budget", "400", "--alpha", "0.5", "--threads", "1"])
     text = capsys.readouterr().out
     assert rc == 0
-    assert "delta=0.014" in text and "bias=over" in text and "alpha=0.5" in text and "budgets=400.0" in text
+    assert "delta=0.014" in text and "bias=over" in text
+    assert "alpha=0.5" in text and "budgets=400.0" in text
     assert "[train] done: 120 steps" in text
     assert [r["step"] for r in read_metrics(os.path.join(out, "metrics.csv"))] == [0, 60, 120]
     # a fresh run does not silently replace a run
@@ -220,6 +253,7 @@ def test_learning_beats_random_navigation(tmp_path):
                  c51=dict(lr=1e-3, batch_size=32, buffer_capacity=10_000, learning_starts=200))
     summary = train(cfg, log=lambda s: None)
     rows = read_metrics(summary["metrics"])
-    random_mae = evaluate(SmogParallelEnv(mission), RandomNavigation(seed=0), range(10))["eval_mae_mean"]
+    random_mae = evaluate(SmogParallelEnv(mission), RandomNavigation(seed=0),
+                          range(10))["eval_mae_mean"]
     assert summary["final_eval_mae"] < 0.85 * random_mae, (summary["final_eval_mae"], random_mae)
     assert summary["final_eval_mae"] < rows[0]["eval_mae_mean"]
