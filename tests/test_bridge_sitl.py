@@ -10,10 +10,10 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sitl import Sitl, find_binary, free_instances
-from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 from smog_common import qos
 from smog_common.grid import Grid
+from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 BINARY, WHY = find_binary()
 pytestmark = pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}')

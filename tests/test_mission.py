@@ -111,7 +111,7 @@ def test_sigint_stops_every_node_cleanly(observer):
         observer.wait_for(lambda o: o.get('/smog/global_state'), 60, 'the first global state')
         time.sleep(0.5)
         children = mission.children()
-        assert len(children) == 1 + 2 * N, children
+        assert len(children) == 2 + 2 * N, children  # assimilator, views, N drones, N policies
         mission.interrupt()
         rc = mission.wait(60)
     finally:
@@ -121,7 +121,7 @@ def test_sigint_stops_every_node_cleanly(observer):
     assert not [p for p in children if _alive(p)]  # nothing left behind
     # Every node itself exited 0 (the runner also forgives a node killed by our SIGINT).
     clean = [line for line in mission.lines if 'process has finished cleanly' in line]
-    assert len(clean) == 1 + 2 * N, mission.output[-4000:]
+    assert len(clean) == 2 + 2 * N, mission.output[-4000:]
     assert not _done(observer)
 
 

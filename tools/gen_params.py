@@ -10,6 +10,8 @@ SPECS = {
     ('smog_assimilator', 'assimilator'): 'smog_assimilator.params:AssimilatorParams',
     ('smog_drone_sim', 'drone'): 'smog_drone_sim.params:DroneParams',
     ('smog_planner', 'policy'): 'smog_planner.params:PolicyParams',
+    ('smog_drone_sim', 'mavlink_bridge'): 'smog_drone_sim.params:BridgeParams',
+    ('smog_bringup', 'views'): 'smog_bringup.views:ViewsParams',
 }
 
 

@@ -1,13 +1,15 @@
-# smog mission: the assimilator, and per drone a simulator and a policy.
+# smog mission: the assimilator, the views, and per drone a vehicle and a policy. The vehicle is
+# the simulated `drone` (vehicle:=sim) or an ArduPilot SITL instance flown by `mavlink_bridge`
+# (vehicle:=sitl).
 #
 # A standard ROS 2 Jazzy YAML launch file; the same file runs with
 #   ros2 launch smog_bringup mission.launch.yaml n_drones:=4     (a full ROS 2 install)
-#   python -m smog_bringup.launch_main n_drones:=4                (here: smog_bringup/launcher.py)
+#   make mission ARGS="n_drones:=4"                                (here: smog_bringup/launcher/)
 # Add --show-args to list the arguments, or (ours only) --dry-run for the command lines.
 #
 # Jazzy's launch has no loop action (for/for_each came after Jazzy), so each drone is a group
-# enabled while its index is below n_drones. The two nodes are written once, in the first
-# group (YAML anchors &drone and &policy); every group only sets its drone_id.
+# enabled while its index is below n_drones. Its nodes are written once, in the first group
+# (YAML anchors &drone, &sitl, &bridge, &policy); every group only sets drone_id and index.
 launch:
 - arg:
     name: n_drones
@@ -51,6 +53,36 @@ launch:
     name: viewers
     default: '0'
     description: Extra global-state subscribers (recorders, viewers) episode 0 waits for
+- arg:
+    name: vehicle
+    default: sim
+    description: 'Every drone''s vehicle: sim (the simulated drone) or sitl (ArduPilot SITL + mavlink_bridge)'
+    choice: [{value: sim}, {value: sitl}]
+- arg:
+    name: budget
+    default: '2000.0'
+    description: Flight budget B_max of every drone, m
+- arg:
+    name: sitl_binary
+    default: ''
+    description: "vehicle:=sitl: the arducopter SITL binary ('' = $SMOG_SITL_BINARY, else arducopter on PATH)"
+- arg:
+    name: sitl_speedup
+    default: '10'
+    description: 'vehicle:=sitl: simulated seconds per wall-clock second'
+- arg:
+    name: sitl_instance_base
+    default: '0'
+    description: 'vehicle:=sitl: drone i is SITL instance base + i (TCP 5760 + 10 (base + i))'
+- arg:
+    name: map_origin
+    default: '[-35.363261,149.16523,584.0]'
+    description: 'vehicle:=sitl: the map''s SW corner [lat,lon,alt] shared by every bridge; drone i starts at the centre of cell i'
+- arg:
+    name: views
+    default: 'true'
+    description: "Publish the maps, drones and tracks as standard messages for RViz and Foxglove (/smog/view/*; the views node)"
+    choice: [{value: 'true'}, {value: 'false'}]
 
 # Parameter values made of substitutions are typed by YAML rules: "'$(var x)'" keeps a string
 # a string (mode:=1, a numeric checkpoint name), float() keeps a double a double (time_scale:=1).
@@ -64,6 +96,7 @@ launch:
     param:
     - from: $(find-pkg-share smog_bringup)/config/assimilator.yaml
     - {name: n_drones, value: $(var n_drones)}
+    - {name: budgets, value: "$(eval '[float($(var budget))]')"}
     - {name: episodes, value: $(var episodes)}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
@@ -71,12 +104,25 @@ launch:
     - {name: alpha, value: "$(eval 'float($(var alpha))')"}
     - {name: delta, value: "$(eval 'float($(var delta))')"}
 
+# Standard-message views for RViz and Foxglove (smog_bringup/views_node.py); views:=false drops it.
+- node:
+    if: $(var views)
+    pkg: smog_bringup
+    exec: views
+    name: views
+    namespace: /
+    output: screen
+    param:
+    - {name: n_drones, value: $(var n_drones)}
+
 - group:
     if: "$(eval '$(var n_drones) > 0')"
     children:
     - let: {name: drone_id, value: drone_0}
+    - let: {name: drone_index, value: '0'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: &drone
+        if: "$(eval '\"$(var vehicle)\" == \"sim\"')"
         pkg: smog_drone_sim
         exec: drone
         name: drone
@@ -86,6 +132,29 @@ launch:
         - from: $(find-pkg-share smog_bringup)/config/drone.yaml
         - {name: drone_id, value: $(var drone_id)}
         - {name: time_scale, value: "$(eval 'float($(var time_scale))')"}
+        - {name: seed, value: $(var seed)}
+    - executable: &sitl
+        if: "$(eval '\"$(var vehicle)\" == \"sitl\"')"
+        cmd: >-
+          $(find-pkg-prefix smog_drone_sim)/lib/smog_drone_sim/sitl
+          --instance $(eval '$(var sitl_instance_base) + $(var drone_index)')
+          --home-cell $(var drone_index) --speedup $(var sitl_speedup)
+          --map-origin $(var map_origin) --binary=$(var sitl_binary)
+        name: $(var drone_id)_sitl
+        output: log
+    - node: &bridge
+        if: "$(eval '\"$(var vehicle)\" == \"sitl\"')"
+        pkg: smog_drone_sim
+        exec: mavlink_bridge
+        name: drone
+        exec_name: $(var drone_id)_bridge
+        output: screen
+        param:
+        - from: $(find-pkg-share smog_bringup)/config/mavlink_bridge.yaml
+        - {name: drone_id, value: $(var drone_id)}
+        - {name: connection, value: "tcp:127.0.0.1:$(eval '5760 + 10 * ($(var sitl_instance_base) + $(var drone_index))')"}
+        - {name: altitude_m, value: "$(eval '10.0 + 3.0 * $(var drone_index)')"}  # apart in height
+        - {name: map_origin, value: $(var map_origin)}
         - {name: seed, value: $(var seed)}
     - node: &policy
         pkg: smog_planner
@@ -107,54 +176,75 @@ launch:
     if: "$(eval '$(var n_drones) > 1')"
     children:
     - let: {name: drone_id, value: drone_1}
+    - let: {name: drone_index, value: '1'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 2')"
     children:
     - let: {name: drone_id, value: drone_2}
+    - let: {name: drone_index, value: '2'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 3')"
     children:
     - let: {name: drone_id, value: drone_3}
+    - let: {name: drone_index, value: '3'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 4')"
     children:
     - let: {name: drone_id, value: drone_4}
+    - let: {name: drone_index, value: '4'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 5')"
     children:
     - let: {name: drone_id, value: drone_5}
+    - let: {name: drone_index, value: '5'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 6')"
     children:
     - let: {name: drone_id, value: drone_6}
+    - let: {name: drone_index, value: '6'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy
 
 - group:
     if: "$(eval '$(var n_drones) > 7')"
     children:
     - let: {name: drone_id, value: drone_7}
+    - let: {name: drone_index, value: '7'}
     - push-ros-namespace: {namespace: $(var drone_id)}
     - node: *drone
+    - executable: *sitl
+    - node: *bridge
     - node: *policy

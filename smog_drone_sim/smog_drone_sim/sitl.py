@@ -6,9 +6,9 @@ The binary is a setting: --binary, else $SMOG_SITL_BINARY, else `arducopter` on 
 ArduPilot's `./waf copter`: build/sitl/bin/arducopter). Instance I listens on TCP 5760+10I
 (SERIAL0), 5762+10I and 5763+10I, has MAV_SYSID I+1 and starts at the centre of map cell
 --home-cell (default: I), so that drones of one map start apart. It runs in its own working
-directory (eeprom.bin, logs) with the parameters wiped (-w) and ArduPilot's copter.parm
-defaults (--defaults, else copter.parm beside the binary). The process replaces this one
-(exec), so the launch runner's signals reach ArduPilot itself.
+directory (eeprom.bin, logs; ~/.cache/smog/sitl<I>) with the parameters wiped (-w) and
+ArduPilot's copter.parm defaults (--defaults, else copter.parm beside the binary). The process
+replaces this one (exec), so the launch runner's signals reach ArduPilot itself.
 """
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ import argparse
 import os
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from smog_common.grid import Grid
@@ -73,7 +72,8 @@ def _parse(argv):
     p.add_argument('--speedup', type=float, default=10.0, help='simulated s per wall s')
     p.add_argument('--model', default='+', help='SITL frame model')
     p.add_argument('--defaults', default=None, help='parameter defaults file (copter.parm)')
-    p.add_argument('--workdir', default='', help='working directory (default: a new temp one)')
+    p.add_argument('--workdir', default='', help='working directory (default: '
+                   '~/.cache/smog/sitl<I>)')
     args, _ = p.parse_known_args(argv)  # tolerate --ros-args from a launch `node`
     return p, args
 
@@ -90,7 +90,10 @@ def main(argv=None) -> int:
         home = home_of(origin, grid, cell % grid.n)
     except (ValueError, FileNotFoundError) as e:
         p.exit(2, f'sitl: {e}\n')
-    workdir = args.workdir or tempfile.mkdtemp(prefix=f'smog_sitl{args.instance}_')
+    # One folder per instance, reused: -w wipes its parameters, and an exec leaves no one to
+    # clean up a fresh folder per run.
+    cache = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    workdir = args.workdir or os.path.join(cache, 'smog', f'sitl{args.instance}')
     os.makedirs(workdir, exist_ok=True)
     os.chdir(workdir)
     cmd = command(binary, args.instance, home, args.speedup, args.model,
