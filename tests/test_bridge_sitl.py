@@ -31,23 +31,50 @@ def _spin_until(executor, predicate, timeout, what):
     raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
 
-def test_bridge_flies_sitl_from_episode_start_and_waypoints():
-    (instance,) = free_instances(1)
-    with Sitl(instance, speedup=10) as sitl:
-        bridge = subprocess.Popen(
+class Driver:
+    """Any rclpy node: publishes the episode start and waypoints, records what comes back."""
+
+    def __init__(self, sitl, *params):
+        self.bridge = subprocess.Popen(
             [EXE, '--ros-args', '-r', '__ns:=/drone_0', '-p', f'connection:={sitl.url()}',
-             '-p', f'arrival_radius_m:={RADIUS}', '-p', 'speed_m_s:=10.0'],
+             '-p', f'arrival_radius_m:={RADIUS}', '-p', 'speed_m_s:=10.0',
+             *[a for p in params for a in ('-p', p)]],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if not rclpy.ok():
             rclpy.init()
-        node = rclpy.create_node(f'bridge_driver_{os.getpid()}')
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        obs, status = [], []
-        node.create_subscription(Observation, '/drone_0/observation', obs.append, qos.EVENTS)
-        node.create_subscription(DroneStatus, '/drone_0/status', status.append, qos.STATUS)
-        start = node.create_publisher(EpisodeStart, '/smog/episode_start', qos.LATEST)
-        wp = node.create_publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
+        self.node = rclpy.create_node(f'bridge_driver_{os.getpid()}')
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.obs, self.status = [], []
+        self.node.create_subscription(Observation, '/drone_0/observation', self.obs.append,
+                                      qos.EVENTS)
+        self.node.create_subscription(DroneStatus, '/drone_0/status', self.status.append,
+                                      qos.STATUS)
+        self.start = self.node.create_publisher(EpisodeStart, '/smog/episode_start', qos.LATEST)
+        self.wp = self.node.create_publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
+
+    def until(self, predicate, timeout, what):
+        _spin_until(self.executor, predicate, timeout, what)
+
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> str:
+        self.bridge.terminate()
+        out = self.bridge.communicate(timeout=20)[0]
+        self.executor.shutdown()
+        self.node.destroy_node()
+        return out
+
+
+def test_bridge_flies_sitl_from_episode_start_and_waypoints():
+    (instance,) = free_instances(1)
+    with Sitl(instance, speedup=10) as sitl:
+        d = Driver(sitl)
+        executor, obs, status, start, wp = d.executor, d.obs, d.status, d.start, d.wp
+        bridge = d.bridge
         try:
             _spin_until(executor, lambda: any(s.link_state == DroneStatus.LINK_OK
                                               for s in status), 30, 'the link')
@@ -63,10 +90,7 @@ def test_bridge_flies_sitl_from_episode_start_and_waypoints():
             _spin_until(executor, lambda: len(obs) >= 4, 30, 'the landing report')
             _spin_until(executor, lambda: not status[-1].armed, 60, 'disarmed after landing')
         finally:
-            bridge.terminate()
-            out = bridge.communicate(timeout=20)[0]
-            executor.shutdown()
-            node.destroy_node()
+            out = d.close()
         grid = Grid()
         assert [o.cell for o in obs[:3]] == [1, 11, 12] and obs[3].landed, out
         for o in obs[:3]:
@@ -81,3 +105,33 @@ def test_bridge_flies_sitl_from_episode_start_and_waypoints():
         assert budgets[3] == budgets[2] and math.isnan(obs[3].ppm)
         assert any(s.flight_mode == 'GUIDED' and s.armed for s in status)
         assert bridge.returncode in (0, -15), out
+
+
+def test_link_cut_is_reported_and_the_flight_resumes():
+    """SIGSTOP the autopilot past heartbeat_timeout_s: status says LOST (so the assimilator
+    stops counting the drone as heard), no reading is made up, and with on_link_return
+    resume the slot completes once the link is back."""
+    (instance,) = free_instances(1)
+    with Sitl(instance, speedup=10) as sitl:
+        d = Driver(sitl, 'heartbeat_timeout_s:=1.0')
+        try:
+            d.until(lambda: any(s.link_state == DroneStatus.LINK_OK for s in d.status), 30,
+                    'the link')
+            d.start.publish(EpisodeStart(episode=0, drone_ids=['drone_0'], start_cells=[1],
+                                         budgets=[500.0]))
+            d.until(lambda: len(d.obs) >= 1, 90, 'the start reading')
+            d.wp.publish(Waypoint(drone_id='drone_0', episode=0, step=1, cell=41))
+            sitl.pause()
+            try:
+                d.until(lambda: d.status[-1].link_state == DroneStatus.LINK_LOST, 10,
+                        'link lost in the status')
+                d.spin_for(1.0)
+                assert len(d.obs) == 1  # nothing invented while the vehicle is silent
+            finally:
+                sitl.resume()
+            d.until(lambda: len(d.obs) >= 2, 60, 'the reading after the link came back')
+            d.until(lambda: d.status[-1].link_state == DroneStatus.LINK_OK, 10, 'link ok')
+        finally:
+            out = d.close()
+    assert d.obs[1].cell == 41 and not d.obs[1].landed, out
+    assert 'link lost' in out and 'link back: resume' in out, out

@@ -23,8 +23,11 @@ class Refusals:
 
     def log(self, kind: str, what: str, reason: str) -> None:
         """Log a refusal that was counted elsewhere (by a core's own verdict)."""
-        log = self.logger.debug if kind == 'duplicate' else self.logger.warn
-        log(f'{what} refused ({kind}): {reason}')
+        # Two call sites: rclpy fixes a call site's severity at its first enabled call.
+        if kind == 'duplicate':
+            self.logger.debug(f'{what} refused ({kind}): {reason}')
+        else:
+            self.logger.warning(f'{what} refused ({kind}): {reason}')
 
     def count(self, kind: str) -> None:
         self.counts[kind] += 1

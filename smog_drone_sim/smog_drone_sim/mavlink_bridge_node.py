@@ -94,11 +94,12 @@ class MavlinkBridgeNode(Node):
     def poll(self):
         s = self.vehicle.state
         if s.link != self.link:
-            log = self.get_logger().error if s.link == 'lost' else self.get_logger().info
-            log(f'link {s.link} ({s.seconds_since_heartbeat:.1f} s since the vehicle\'s '
-                'heartbeat)')
-            if s.link == 'lost':
+            since = f'{s.seconds_since_heartbeat:.1f} s since the vehicle\'s heartbeat'
+            if s.link == 'lost':  # two call sites: rclpy fixes each one's severity
+                self.get_logger().error(f'link lost ({since})')
                 self.refusals.count('link_losses')
+            else:
+                self.get_logger().info(f'link {s.link} ({since})')
             self.link = s.link
         if s.recovery != self.recovery:
             self.recovery = s.recovery

@@ -1,0 +1,28 @@
+"""Refusals: counted by kind, logged at the right severity, also with rclpy's loggers."""
+from collections import Counter
+
+import rclpy.logging
+import rclpy.time
+
+from smog_common.diagnostics import Refusals, diagnostics_msg
+
+
+def test_counts_and_shared_counter():
+    shared = Counter({'accepted': 3})
+    r = Refusals(rclpy.logging.get_logger('test_refusals_a'), ('flown',), counts=shared)
+    r.refuse('stale', 'waypoint', 'old')
+    r.count('flown')
+    assert shared == {'accepted': 3, 'stale': 1, 'flown': 1}
+    msg = diagnostics_msg('n', r.counts, stamp=rclpy.time.Time().to_msg())
+    assert {kv.key: kv.value for kv in msg.status[0].values} == {
+        'accepted': '3', 'flown': '1', 'stale': '1'}
+
+
+def test_duplicate_then_other_kinds_with_debug_enabled():
+    # rclpy refuses a call site that changes severity; at DEBUG both kinds reach the logger.
+    logger = rclpy.logging.get_logger('test_refusals_b')
+    logger.set_level(rclpy.logging.LoggingSeverity.DEBUG)
+    r = Refusals(logger)
+    for kind in ('duplicate', 'stale', 'duplicate', 'invalid'):
+        r.refuse(kind, 'observation', 'because')
+    assert r.counts == {'duplicate': 2, 'stale': 1, 'invalid': 1}
