@@ -1,10 +1,9 @@
-"""Bring the mission up through the launch runner and watch it from an rclpy node."""
+"""Bring the mission up through the shared mission runner (smog_bringup.runner) and watch it
+from an rclpy node."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
-import sys
 import threading
 import time
 from collections import defaultdict
@@ -12,6 +11,8 @@ from collections import defaultdict
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from smog_bringup.runner import MissionRunner
 from smog_msgs.msg import EpisodeStart, GlobalState, Observation, RewardSplit, Waypoint
 
 # Deep reliable queues: the observer must see every message, however busy the machine.
@@ -63,43 +64,13 @@ class Observer:
         self.node.destroy_node()
 
 
-class Mission:
-    """The mission launch file run by smog_bringup's launch runner, as a user would run it."""
+class Mission(MissionRunner):
+    """The mission launch file run by the shared mission runner, as a user would run it."""
 
     def __init__(self, **arguments):
-        cmd = [sys.executable, '-m', 'smog_bringup.launch_main']
         # The observer subscribes to the global state: episode 0 waits for it too.
-        cmd += [f'{k}:={v}' for k, v in {'viewers': 1, **arguments}.items()]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, start_new_session=True)
-        self.lines = []
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    @property
-    def output(self) -> str:
-        return '\n'.join(self.lines)
-
-    def wait(self, timeout):
-        try:
-            return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.kill()
-            raise AssertionError(f'mission still running after {timeout} s:\n{self.output[-4000:]}')
+        super().__init__({'viewers': 1, **arguments})
 
     def children(self) -> list[int]:
-        out = subprocess.run(['pgrep', '-P', str(self.proc.pid)], capture_output=True, text=True)
+        out = subprocess.run(['pgrep', '-P', str(self.pid)], capture_output=True, text=True)
         return [int(p) for p in out.stdout.split()]
-
-    def interrupt(self):
-        self.proc.send_signal(signal.SIGINT)
-
-    def kill(self):
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-        self.reader.join(timeout=5)

@@ -118,3 +118,31 @@ def test_a_mission_that_cannot_finish_fails_clearly(tmp_path):
     assert 'smog demo: error: the mission did not finish within 5 s' in run.stderr
     assert not (tmp_path / 'slow' / 'summary.json').exists()
     assert 'Traceback' not in run.stderr
+
+
+def test_demo_on_sitl_writes_the_same_outputs_with_the_flown_paths(tmp_path):
+    from sitl import find_binary, free_instances
+    binary, why = find_binary()
+    if binary is None:
+        pytest.skip(f'no ArduPilot SITL: {why}')
+    base = free_instances(N)
+    if base != list(range(base[0], base[0] + N)):
+        pytest.skip(f'no {N} consecutive free SITL instances: {base}')
+    out = tmp_path / 'sitl'
+    run = _demo(out, '--vehicle', 'sitl', '--sitl-binary', str(binary), '--sitl-instance-base',
+                str(base[0]), '--budget', '300', '--mode', 'lawnmower', timeout=240)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    summary = json.load(open(out / 'summary.json'))
+    (ep,) = summary['episodes']
+    assert summary['mission']['vehicle'] == 'sitl' and summary['mission']['budget_m'] == [300.0]
+    assert 0 < ep['mae_analysis_ppm'] < ep['mae_background_ppm'] and ep['lost'] == []
+    for d in ep['distance_flown_m']:
+        # Reported positions, not cell centres: the legs differ a little from 50 m multiples,
+        # and the budget is charged with what was really flown.
+        assert 0 < ep['budget_used_m'][d] <= 300.0
+    from smog_bringup import report
+    recording = report.read_recording(out / 'mission.mcap')
+    paths = recording.episodes[0].paths
+    assert all(len(paths[f'drone_{i}']) > 5 for i in range(N)), {k: len(v) for k, v in
+                                                                  paths.items()}
+    assert (out / 'maps.png').stat().st_size > 10_000

@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 import pytest
-
 from mission_harness import Mission, Observer
+
 from smog_common.convert import map_values
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import make_policy, view_from_env
@@ -155,7 +155,9 @@ def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
 
 def test_episodes_follow_each_other_with_fresh_random_starts(observer):
     from smog_common.mission import random_start_cells
-    mission = Mission(n_drones=N, mode='lawnmower', seed=8, episodes=2)
+    # Not at full speed: the episode start is latched with depth 1, and under load a start
+    # replaced within a few ms could be gone before the observer has taken it.
+    mission = Mission(n_drones=N, mode='lawnmower', seed=8, episodes=2, time_scale=0.005)
     try:
         assert mission.wait(180) == 0, mission.output[-4000:]
         observer.wait_for(lambda o: sum(s.done for s in o.get('/smog/global_state')) == 2, 10,
@@ -174,6 +176,7 @@ def test_episodes_follow_each_other_with_fresh_random_starts(observer):
 
 def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
     from geometry_msgs.msg import Point
+
     from smog_common import qos
     from smog_msgs.msg import EpisodeStart, GlobalState, Observation, PollutionMap, Waypoint
     node = observer.node

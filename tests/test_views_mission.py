@@ -166,7 +166,9 @@ def _check_markers(arr, states, tracks, waypoints, maps):
 
 
 def test_views_are_the_missions_messages(observer, viewer):
-    mission = Mission(n_drones=N, mode='lawnmower', seed=3, episodes=1)
+    # Slots of ~0.15 s wall: a waypoint is pending long enough to be drawn, and the latched
+    # (depth 1) global state is never replaced before every subscriber has it.
+    mission = Mission(n_drones=N, mode='lawnmower', seed=3, episodes=1, time_scale=0.01)
     try:
         assert mission.wait(120) == 0, mission.output[-4000:]
         observer.wait_for(lambda o: any(s.done for s in o.get('/smog/global_state')), 10,

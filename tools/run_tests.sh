@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# make test (after make setup, in the sourced environment): every test, plain pytest.
+# make test (after make setup, in the sourced environment): the linter, then every test.
 set -uo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+echo "test: ruff check (ruff.toml)"
+ruff check . || { echo "test: the linter failed (ruff check . --fix mends the [*] ones)" >&2; exit 1; }
 python -m pytest "$@"
 rc=$?
 # pytest's 5 means it collected nothing: for this project that is a failure, not a pass.

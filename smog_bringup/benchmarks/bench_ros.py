@@ -9,16 +9,15 @@ received by an observer node. The in-process side plays the same start cells and
 """
 import argparse
 import os
-import subprocess
-import sys
 import threading
 import time
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from smog_msgs.msg import EpisodeStart, GlobalState
 
+from smog_bringup.runner import MissionRunner, RunnerTimeout, isolate_ros_graph
+from smog_msgs.msg import EpisodeStart, GlobalState
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, run_episode
 
@@ -37,17 +36,21 @@ def ros_run(n_drones, episodes, seed):
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
     t0 = time.perf_counter()
-    runner = subprocess.run(
-        [sys.executable, '-m', 'smog_bringup.launch_main', f'n_drones:={n_drones}',
-         'mode:=random', f'episodes:={episodes}', f'seed:={seed}', 'viewers:=1'],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
+    runner = MissionRunner({'n_drones': n_drones, 'mode': 'random', 'episodes': episodes,
+                            'seed': seed, 'viewers': 1})
+    try:
+        rc = runner.wait(timeout=600)
+    except RunnerTimeout as exc:
+        raise SystemExit(f'bench-ros: {exc}') from None
+    finally:
+        runner.kill()
     wall = time.perf_counter() - t0
     time.sleep(0.5)
     ex.shutdown()
     node.destroy_node()
     rclpy.try_shutdown()
-    if runner.returncode != 0:
-        raise SystemExit(f'bench-ros: the mission failed ({runner.returncode}):\n{runner.stderr[-2000:]}')
+    if rc != 0:
+        raise SystemExit(f'bench-ros: the mission failed ({rc}):\n{runner.tail(40)}')
     slots = sum(1 for _, _, step in states if step >= 1)
     elapsed = states[-1][0] - states[0][0]
     return slots, elapsed, wall, starts
@@ -71,8 +74,7 @@ def main(argv=None):
     ap.add_argument('--quick', action='store_true', help='one episode (CI)')
     a = ap.parse_args(argv)
     episodes = 1 if a.quick else a.episodes
-    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    isolate_ros_graph(os.environ)   # the observer here and the mission's nodes: one graph
     slots, elapsed, wall, starts = ros_run(a.n_drones, episodes, a.seed)
     env_steps, env_s = env_run(a.n_drones, a.seed, starts)
     ros_rate, env_rate = slots / elapsed, env_steps / env_s

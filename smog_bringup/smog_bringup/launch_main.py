@@ -1,6 +1,7 @@
-"""mission_launch: run a ROS 2 YAML launch file with smog's runner (no `ros2 launch` here).
+"""Run a ROS 2 YAML launch file with smog's runner (smog_bringup.launcher; no `ros2 launch` here).
 
-    mission_launch [FILE | PKG FILE] [name:=value ...] [--dry-run] [--show-args]
+    python -m smog_bringup.launch_main [FILE | PKG FILE] [name:=value ...] [--dry-run] [--show-args]
+    ros2 run smog_bringup launch ...     (the same: smog_bringup's console script `launch`)
 
 With no FILE, runs smog_bringup's installed mission.launch.yaml. PKG FILE finds FILE in the
 package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
@@ -30,7 +31,8 @@ def _find_in_share(package: str, file_name: str) -> str:
     return found[0]
 
 
-def _launch_file(positional: list) -> str:
+def launch_file(positional: list) -> str:
+    """The launch file that FILE or PKG FILE name; none: smog_bringup's mission.launch.yaml."""
     if not positional:
         try:
             return _find_in_share(DEFAULT_PACKAGE, DEFAULT_FILE)
@@ -48,7 +50,7 @@ def _launch_file(positional: list) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog='mission_launch', description='Run a ROS 2 YAML launch file (a subset of '
+        prog='launch', description='Run a ROS 2 YAML launch file (a subset of '
         "'ros2 launch', for machines without it).")
     parser.add_argument('words', nargs='*', metavar='FILE | PKG FILE | name:=value',
                         help='the launch file (default: smog_bringup mission.launch.yaml) '
@@ -61,13 +63,13 @@ def main(argv=None) -> int:
     arguments = [w for w in options.words if ':=' in w]
     try:
         description = launcher.LaunchDescription(
-            _launch_file([w for w in options.words if ':=' not in w]))
+            launch_file([w for w in options.words if ':=' not in w]))
         if options.show_args:
             print(description.format_arguments())
             return 0
         specs = description.resolve(arguments)
     except launcher.LaunchError as exc:
-        print(f'mission_launch: error: {exc}', file=sys.stderr)
+        print(f'launch: error: {exc}', file=sys.stderr)
         return 2
     if options.dry_run:
         # The params files stay, so that the printed command lines can be run by hand.

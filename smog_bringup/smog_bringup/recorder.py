@@ -29,7 +29,8 @@ import os
 import re
 import struct
 import threading
-from typing import Callable, Iterable, Iterator, Optional, Union
+from collections.abc import Callable, Iterable, Iterator
+from typing import Optional, Union
 
 import mcap
 from mcap.reader import make_reader
@@ -91,7 +92,7 @@ def _share(pkg: str) -> str:
     return get_package_share_directory(pkg)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _msg_file(pkg: str, ns: str, name: str) -> str:
     path = os.path.join(_share(pkg), ns, f'{name}.msg')
     try:
@@ -111,7 +112,7 @@ def _dependencies(text: str, pkg: str) -> list[str]:
     return sorted(deps)   # rosbag2 keeps them in a std::set
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(msg_type) -> str:
     """The ``ros2msg`` schema text of a message type, exactly as rosbag2 writes it."""
     seen = set()
@@ -131,7 +132,7 @@ def message_definition(msg_type) -> str:
     return append(type_name(msg_type), 50)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def type_hash(msg_type) -> str:
     """RIHS01 type hash of a message type from its installed type description, or ''."""
     pkg, ns, name = _split(type_name(msg_type))
@@ -319,9 +320,17 @@ def record_qos(publisher_qos, depth: int = 1000):
 def mission_topics(n_drones: int) -> list[tuple]:
     """(topic, type, publisher QoS) of every mission topic, for drones drone_0..n-1."""
     from diagnostic_msgs.msg import DiagnosticArray
+
     from smog_common import qos, topics
-    from smog_msgs.msg import (DroneStatus, EpisodeStart, GlobalState, Observation,
-                               PollutionMap, RewardSplit, Waypoint)
+    from smog_msgs.msg import (
+        DroneStatus,
+        EpisodeStart,
+        GlobalState,
+        Observation,
+        PollutionMap,
+        RewardSplit,
+        Waypoint,
+    )
     found = [(topics.EPISODE_START, EpisodeStart, qos.LATEST),
               (topics.GLOBAL_STATE, GlobalState, qos.LATEST),
               (topics.REWARDS, RewardSplit, qos.EVENTS),

@@ -1,7 +1,7 @@
 """Tests of the YAML launch runner (smog_bringup.launcher, smog_bringup.launch_main).
 
 Resolution is checked against what launch/launch_ros (Jazzy) would build; supervision with
-tiny Python executables in a fake ament prefix under tmp_path.
+tiny Python executables in a fake ament prefix under tmp_path (conftest.py).
 """
 
 import io
@@ -10,7 +10,6 @@ import pathlib
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import pytest
@@ -20,71 +19,6 @@ from smog_bringup import launch_main
 from smog_bringup.launcher import LaunchDescription, LaunchError, format_specs, run
 
 MISSION = pathlib.Path(__file__).resolve().parents[1] / 'launch' / 'mission.launch.yaml'
-
-# The tiny executables. 'talker' says ready, then waits for SIGINT and exits 0 on it.
-SCRIPTS = {
-    'talker': """
-        import signal, sys, time
-        def stop(signum, frame):
-            print('got SIGINT'); sys.exit(0)
-        signal.signal(signal.SIGINT, stop)
-        print('ready')
-        print('to stderr', file=sys.stderr)
-        while True:
-            time.sleep(0.05)
-    """,
-    'crasher': """
-        import sys, time
-        time.sleep(0.5)  # the others are up by then
-        print('crashing')
-        sys.exit(3)
-    """,
-    'finisher': """
-        print('done')
-    """,
-    'slow_finisher': """
-        import time
-        time.sleep(0.5)
-        print('done')
-    """,
-    'stubborn': """
-        import signal, time
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        print('ready')
-        while True:
-            time.sleep(0.05)
-    """,
-}
-
-
-@pytest.fixture
-def prefix(tmp_path, monkeypatch):
-    """A fake ament prefix with packages fakepkg (the scripts) and otherpkg; AMENT_PREFIX_PATH
-    points at it."""
-    root = tmp_path / 'install'
-    for pkg in ('fakepkg', 'otherpkg'):
-        marker = root / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text('')
-        (root / 'share' / pkg / 'config').mkdir(parents=True)
-        (root / 'lib' / pkg).mkdir(parents=True)
-    (root / 'share' / 'fakepkg' / 'config' / 'params.yaml').write_text(
-        '/**:\n  ros__parameters: {}\n')
-    for name, body in SCRIPTS.items():
-        exe = root / 'lib' / 'fakepkg' / name
-        exe.write_text(f'#!{sys.executable} -u\n' + textwrap.dedent(body))
-        exe.chmod(0o755)
-    monkeypatch.setenv('AMENT_PREFIX_PATH', str(root))
-    return root
-
-
-@pytest.fixture
-def launch_file(tmp_path):
-    def write(body, name='test.launch.yaml'):
-        path = tmp_path / name
-        path.write_text(textwrap.dedent(body))
-        return str(path)
-    return write
 
 
 def resolve(path, args=None, **kwargs):
@@ -344,6 +278,7 @@ def test_executable_and_name_errors(prefix, launch_file, node, message):
     ("executable: {cmd: 'echo $(command ls)'}", "unsupported substitution '$(command"),
     ("executable: {cmd: 'echo $(var)'}", 'var substitution expects 1 or 2 argument'),
     ("executable: {cmd: 'echo $(var a'}", 'is not closed'),
+    ("executable: {cmd: 'echo $(filename)'}", "unsupported substitution '$(filename"),
     ("executable: {cmd: echo, if: 'true', unless: 'false'}", "can't be used simultaneously"),
     ("group: {scoped: 'false', children: []}", 'must be a YAML boolean'),
     ("group: {forwarding: false, children: []}", 'forwarding'),
@@ -367,6 +302,8 @@ def test_refusals_name_the_line_and_construct(prefix, launch_file, entity, messa
 def test_root_must_be_launch(launch_file):
     with pytest.raises(LaunchError, match="exactly one top-level key, 'launch'"):
         LaunchDescription(launch_file('nodes: []\n'))
+    with pytest.raises(LaunchError, match="'deprecated' is valid launch but not supported"):
+        LaunchDescription(launch_file('launch: {deprecated: old, children: []}\n'))
 
 
 # --------------------------------------------------------------------------------------
@@ -436,12 +373,13 @@ def smog_prefix(tmp_path, monkeypatch):
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.write_text('')
     (root / 'share' / 'smog_bringup' / 'config').mkdir(parents=True)
-    for config in ('assimilator.yaml', 'drone.yaml', 'policy.yaml'):
+    for config in ('assimilator.yaml', 'drone.yaml', 'policy.yaml', 'mavlink_bridge.yaml'):
         (root / 'share' / 'smog_bringup' / 'config' / config).write_text(
             '/**:\n  ros__parameters: {}\n')
     for pkg, exe in (('smog_assimilator', 'assimilator'), ('smog_drone_sim', 'drone'),
-                     ('smog_planner', 'policy')):
-        (root / 'lib' / pkg).mkdir(parents=True)
+                     ('smog_drone_sim', 'mavlink_bridge'), ('smog_drone_sim', 'sitl'),
+                     ('smog_planner', 'policy'), ('smog_bringup', 'views')):
+        (root / 'lib' / pkg).mkdir(parents=True, exist_ok=True)
         (root / 'lib' / pkg / exe).write_text('#!/bin/sh\n')
         (root / 'lib' / pkg / exe).chmod(0o755)
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(root))
@@ -452,11 +390,12 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
     specs = LaunchDescription.from_file(str(MISSION), ['n_drones:=2', 'time_scale:=2',
                                                        'checkpoint:=123', 'seed:=7'],
                                         params_dir=str(tmp_path))
-    assert [s.name for s in specs] == ['assimilator-1', 'drone_0_sim-2', 'drone_0_policy-3',
-                                       'drone_1_sim-4', 'drone_1_policy-5']
-    assert [s.node_name for s in specs] == ['/assimilator', '/drone_0/drone', '/drone_0/policy',
-                                            '/drone_1/drone', '/drone_1/policy']
-    assert [s.required for s in specs] == [True, False, True, False, True]  # assimilator, policies
+    assert [s.name for s in specs] == ['assimilator-1', 'views-2', 'drone_0_sim-3',
+                                       'drone_0_policy-4', 'drone_1_sim-5', 'drone_1_policy-6']
+    assert [s.node_name for s in specs] == ['/assimilator', '/views', '/drone_0/drone',
+                                            '/drone_0/policy', '/drone_1/drone', '/drone_1/policy']
+    # on_exit: shutdown for the assimilator and the policies
+    assert [s.required for s in specs] == [True, False, False, True, False, True]
     assert all(s.output == 'screen' for s in specs)
 
     def params(spec):
@@ -466,12 +405,12 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
             assert key == spec.node_name
             merged.update(value['ros__parameters'])
         return merged
-    assert params(specs[0]) == {'n_drones': 2, 'episodes': 1, 'seed': 7, 'silence_s': 10.0,
-                                'viewers': 0, 'alpha': 0.3, 'delta': 0.014}
-    assert params(specs[3]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'seed': 7}
-    assert params(specs[4]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance', 'checkpoint': '123',
-                                'seed': 7, 'alpha': 0.3, 'delta': 0.014}
-    assert specs[3].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
+    assert params(specs[0]) == {'n_drones': 2, 'budgets': [2000.0], 'episodes': 1, 'seed': 7,
+                                'silence_s': 10.0, 'viewers': 0, 'alpha': 0.3, 'delta': 0.014}
+    assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'seed': 7}
+    assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance',
+                                'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014}
+    assert specs[4].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
                                  str(smog_prefix / 'share/smog_bringup/config/drone.yaml')]
 
@@ -480,12 +419,31 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
         'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
-        'alpha', 'delta', 'viewers']
+        'alpha', 'delta', 'viewers', 'vehicle', 'budget', 'sitl_binary', 'sitl_speedup',
+        'sitl_instance_base', 'map_origin', 'views']
     specs = description.resolve(params_dir=str(tmp_path))
-    assert len(specs) == 7
-    assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 17
+    assert len(specs) == 8
+    assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 18
+    assert len(description.resolve(['views:=false'], params_dir=str(tmp_path))) == 7
     with pytest.raises(LaunchError, match="'n_drones' provided value '9' is not valid"):
         description.resolve(['n_drones:=9'])
+
+
+def test_mission_with_sitl_vehicles(smog_prefix, tmp_path):
+    # Per drone an executable (the SITL instance) built from substitutions, and its bridge.
+    specs = LaunchDescription.from_file(str(MISSION), ['n_drones:=2', 'vehicle:=sitl',
+                                                       'sitl_instance_base:=3'],
+                                        params_dir=str(tmp_path))
+    assert [s.name for s in specs] == [
+        'assimilator-1', 'views-2', 'drone_0_sitl-3', 'drone_0_bridge-4', 'drone_0_policy-5',
+        'drone_1_sitl-6', 'drone_1_bridge-7', 'drone_1_policy-8']
+    assert specs[5].cmd == [str(smog_prefix / 'lib/smog_drone_sim/sitl'), '--instance', '4',
+                            '--home-cell', '1', '--speedup', '10', '--map-origin',
+                            '[-35.363261,149.16523,584.0]', '--binary=']
+    assert (specs[5].output, specs[5].node_name) == ('log', None)
+    bridge = {k: v for c in specs[6].params.values()
+              for k, v in c['/drone_1/drone']['ros__parameters'].items()}
+    assert (bridge['connection'], bridge['altitude_m']) == ('tcp:127.0.0.1:5800', 13.0)
 
 
 # --------------------------------------------------------------------------------------
@@ -517,7 +475,7 @@ def test_sigint_reaches_every_child_and_the_runner_exits_0(prefix, launch_file):
 
 
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='PR_SET_PDEATHSIG is Linux')
-def test_children_do_not_outlive_a_killed_runner(prefix, launch_file):
+def test_children_do_not_outlive_a_killed_runner(prefix, launch_file, gone):
     # The children are in sessions of their own; SIGKILL of the runner must still end them.
     path = launch_file('launch:\n' + node('talker') + '\n')
     runner = subprocess.Popen([sys.executable, '-m', 'smog_bringup.launch_main', path],
@@ -527,16 +485,7 @@ def test_children_do_not_outlive_a_killed_runner(prefix, launch_file):
                    if 'process started with pid' in line).split('[')[-1].rstrip(']\n'))
     runner.kill()
     runner.communicate(timeout=10)
-    def alive():   # a zombie waiting for whoever reaps orphans counts as gone
-        try:
-            with open(f'/proc/{pid}/stat') as stat:
-                return stat.read().rsplit(')', 1)[1].split()[0] != 'Z'
-        except FileNotFoundError:
-            return False
-    deadline = time.monotonic() + 5
-    while alive() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not alive()
+    assert gone(pid)
 
 
 def test_required_child_dying_stops_the_others(prefix, launch_file):

@@ -14,10 +14,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from smog_msgs.msg import GlobalState, Observation, PollutionMap
 
-from smog_bringup.recorder import (DELIMITER, McapRecorder, message_definition, read_messages,
-                                   type_hash, type_name)
+from smog_bringup.recorder import (
+    DELIMITER,
+    McapRecorder,
+    message_definition,
+    read_messages,
+    type_hash,
+    type_name,
+)
+from smog_msgs.msg import GlobalState, Observation, PollutionMap
 
 SEC = 1_000_000_000
 
@@ -197,9 +203,9 @@ def test_recorder_node_records_live_and_latched_messages(tmp_path, monkeypatch):
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from smog_common import qos
 
     from smog_bringup.recorder import Recorder
+    from smog_common import qos
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = Context()
