@@ -53,7 +53,7 @@ class _FakeNode:
     def __init__(self, overrides):
         self.overrides, self.declared = overrides, {}
 
-    def declare_parameter(self, name, default):
+    def declare_parameter(self, name, default, descriptor=None):
         self.declared[name] = default
         value = self.overrides.get(name, default)
         return type('P', (), {'value': value})()
@@ -74,3 +74,32 @@ def test_drone_params_refuse_bad_values():
     from smog_drone_sim.params import DroneParams
     with pytest.raises(ValueError, match='time_scale'):
         DroneParams(time_scale=-1.0)
+
+
+def test_real_parameters_take_integers_and_refuse_words():
+    from smog_common.params import declare
+    from smog_drone_sim.params import BridgeParams
+    p = declare(_FakeNode({'altitude_m': 15, 'map_origin': [-35, 149, 584]}), BridgeParams)
+    assert p.altitude_m == 15.0 and isinstance(p.altitude_m, float)
+    assert p.origin() == (-35.0, 149.0, 584.0)
+    with pytest.raises(ValueError, match='altitude_m must be a number'):
+        declare(_FakeNode({'altitude_m': 'high'}), BridgeParams)
+
+
+def test_declared_on_a_real_node_with_descriptions():
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from smog_common.params import declare
+    from smog_drone_sim.params import BridgeParams
+    rclpy.init(args=['--ros-args', '-p', 'altitude_m:=15', '-p', 'speed_m_s:=7'])
+    try:
+        node = rclpy.create_node('params_probe')
+        p = declare(node, BridgeParams)
+        assert (p.altitude_m, p.speed_m_s) == (15.0, 7.0)
+        d = node.describe_parameter('altitude_m')
+        assert 'altitude' in d.description
+        assert node.get_parameter('connection').type_ == Parameter.Type.STRING
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -32,6 +32,7 @@ def test_three_drone_mission_on_sitl_completes_and_beats_the_background():
         mission.stop()
         obs.close()
     wall = time.monotonic() - t0
+    assert wall < 120, f'the 3-drone SITL mission took {wall:.0f} s (goal: under 2 minutes)'
     states = obs.get('/smog/global_state')
     assert states and states[-1].done, mission.tail(80)
     grid = Grid()

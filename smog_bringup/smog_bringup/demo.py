@@ -36,6 +36,7 @@ import time
 
 import yaml
 
+from smog_common import topics
 from smog_planner.policies import POLICY_NAMES
 
 from . import launch_main, launcher, report
@@ -136,7 +137,7 @@ class Progress:
 
     def __init__(self):
         from smog_msgs.msg import GlobalState, RewardSplit
-        self._types = {'/smog/global_state': GlobalState, '/smog/rewards': RewardSplit}
+        self._types = {topics.GLOBAL_STATE: GlobalState, topics.REWARDS: RewardSplit}
         self.lock = threading.Lock()
         self.done_steps: dict[int, int] = {}              # episode -> last step (done)
         self.rewards: dict[int, set] = collections.defaultdict(set)
@@ -148,7 +149,7 @@ class Progress:
         from rclpy.serialization import deserialize_message
         m = deserialize_message(data, self._types[topic])
         with self.lock:
-            if topic == '/smog/rewards':
+            if topic == topics.REWARDS:
                 self.rewards[m.episode].add(m.step)
                 return
             self.last_state = time.monotonic()

@@ -41,11 +41,20 @@ class BridgeDrone:
         # Default: the scenario's field in the cell where the vehicle reports itself.
         self.sensor = sensor or (lambda cell, e, n, u: float(self.plan.sensor.read(cell)))
         self.pending: Order | None = None
+        self.grounded = False  # landed by the link policy: every waypoint is a land order
+
+    def force_land(self) -> Order | None:
+        """The vehicle lands on its own (the link came back, policy 'land'): the pending
+        order, if any, becomes a land order, and so does every waypoint of this episode."""
+        self.grounded = True
+        o, self.pending = self.pending, None
+        return None if o is None else Order(o.episode, o.step, o.cell, True)
 
     def start(self, episode: int, drone_ids, start_cells, budgets) -> Order | Rejection:
         r = self.plan.start(episode, drone_ids, start_cells, budgets)
         if isinstance(r, Rejection):
             return r
+        self.grounded = False
         self.pending = Order(episode, 0, r.cell, False)
         return self.pending
 
@@ -54,7 +63,7 @@ class BridgeDrone:
                                                             self.pending.step):
             return Rejection('busy', f'still flying step {self.pending.step}')
         budget = self.plan.fleet.budgets[0] if self.plan.fleet is not None else 0.0
-        r = self.plan.fly(episode, step, cell, land)
+        r = self.plan.fly(episode, step, cell, land or self.grounded)
         if isinstance(r, Rejection):
             return r
         if r.landed:

@@ -57,7 +57,7 @@ class MavlinkBridgeNode(Node):
             install_signing_key=p.install_signing_key), self.get_logger(), self.drone_id)
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'link_losses'))
         self.goal = 0  # the vehicle's goal id of the pending order
-        self.link, self.recovery, self.failure = 'never', '', ''
+        self.link, self.recoveries, self.failure = 'never', 0, ''
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
         self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
@@ -101,13 +101,13 @@ class MavlinkBridgeNode(Node):
             else:
                 self.get_logger().info(f'link {s.link} ({since})')
             self.link = s.link
-        if s.recovery != self.recovery:
-            self.recovery = s.recovery
+        if s.recoveries != self.recoveries:
+            self.recoveries = s.recoveries
             self.get_logger().warn(f'link back: {s.recovery}')
-            if s.recovery == 'land' and self.core.pending is not None:
-                order = self.core.pending
-                self.core.pending = None
-                self.publish(self.core.landed_reading(order, s.position))
+            if s.recovery == 'land':
+                order = self.core.force_land()
+                if order is not None:
+                    self.publish(self.core.landed_reading(order, s.position))
         if s.error and s.error != self.failure:
             self.get_logger().error(f'vehicle: {s.error}')
         self.failure = s.error
@@ -130,7 +130,11 @@ class MavlinkBridgeNode(Node):
     def publish_status(self):
         s = self.vehicle.state
         now = self.get_clock().now().to_msg()
-        m = DroneStatus(drone_id=self.drone_id, link_state=LINK[s.link],
+        # A vehicle that cannot fly its orders (arming timed out, a command refused, out of
+        # GUIDED) is no drone of the mission: not OK, so the assimilator's silence rule
+        # takes over rather than waiting for a reading that will not come.
+        link = DroneStatus.LINK_DEGRADED if s.phase == 'failed' else LINK[s.link]
+        m = DroneStatus(drone_id=self.drone_id, link_state=link,
                         seconds_since_heartbeat=float(min(s.seconds_since_heartbeat, 1e9)),
                         flight_mode=s.mode, armed=s.armed,
                         battery_voltage=float(s.battery_voltage),
@@ -138,7 +142,8 @@ class MavlinkBridgeNode(Node):
         m.header.stamp, m.header.frame_id = now, 'map'
         m.position.x, m.position.y, m.position.z = (float(v) for v in s.position)
         self.status_pub.publish(m)
-        c = dict(self.refusals.counts, phase=s.phase, link=s.link)
+        c = dict(self.refusals.counts, phase=s.phase, link=s.link, recovery=s.recovery,
+                 link_returns=s.recoveries)
         level = 0 if s.link == 'ok' and not s.error else 2
         self.diag_pub.publish(diagnostics_msg(f'mavlink_bridge {self.drone_id}', c, now,
                                               s.error or s.phase, level))

@@ -79,3 +79,24 @@ def test_sitl_binary_is_a_setting_with_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv('SMOG_SITL_BINARY', str(tmp_path / 'nope'))
     with pytest.raises(FileNotFoundError, match='SMOG_SITL_BINARY'):
         sitl.find_binary()
+
+
+def test_landing_on_link_return_sticks_for_the_episode():
+    d = _started()
+    d.arrived((75.0, 25.0, 10.0), 0.0)
+    d.waypoint(0, 1, 11, False)
+    order = d.force_land()  # the pending flight becomes a landing
+    assert order == Order(0, 1, 11, True)
+    r = d.landed_reading(order, (75.0, 40.0, 6.0))
+    assert r.landed and r.step == 1
+    assert d.force_land() is None  # nothing pending: only grounded
+    # A new episode flies again.
+    assert not d.start(1, ['drone_0'], [3], [120.0]).land
+
+
+def test_a_grounded_drone_answers_waypoints_with_landing():
+    d = _started()
+    d.arrived((75.0, 25.0, 10.0), 0.0)
+    d.force_land()
+    order = d.waypoint(0, 1, 11, False)
+    assert order.land and order.step == 1

@@ -36,8 +36,8 @@ Speed, same maths (benchmarks/bench_train.py):
   with an exact max-shifted softmax as fallback when exp over/underflows.
 * Adam uses torch's fused kernel where available (same update rule).
 
-Choices the paper leaves open (paper: TF-Agents C51 with Table I values; DESIGN.md: "where
-the paper is silent follow TF-Agents' C51 defaults"):
+Choices the paper leaves open (paper: TF-Agents C51 with Table I values; where the paper is
+silent, TF-Agents' C51 defaults):
 
 =====================  ============================  =========================================
 parameter              value here                    source
@@ -88,8 +88,8 @@ init                   hidden: truncated normal,     TF-Agents EncodingNetwork d
                        std sqrt(2/fan_in)/.8796,     (variance_scaling scale=2, fan_in) and
                        cut at 2 std, bias 0; output: QNetwork output layer; gives near-uniform
                        U(-0.03, 0.03), bias -0.2     initial return distributions
-terminal               no bootstrap (r only);        DESIGN.md; TF-Agents multiplies gamma by the
-                       truncated bootstraps          time step's discount (0 only at termination)
+terminal               no bootstrap (r only);        TF-Agents multiplies gamma by the time
+                       truncated bootstraps          step's discount (0 only at termination)
 =====================  ============================  =========================================
 
 Support (v_min, v_max) and the reward scale
