@@ -10,10 +10,13 @@ package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of 
 
 import argparse
 import os
+import shutil
 import sys
+import tempfile
 
 from smog_bringup import launcher
 
+PARAMS_DIR_ENV = 'SMOG_LAUNCH_PARAMS_DIR'
 DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_bringup', 'mission.launch.yaml'
 
 
@@ -67,15 +70,28 @@ def main(argv=None) -> int:
         if options.show_args:
             print(description.format_arguments())
             return 0
-        specs = description.resolve(arguments)
+        if options.dry_run:
+            # The params files stay, so that the printed command lines can be run by hand.
+            print(launcher.format_specs(description.resolve(arguments)))
+            return 0
     except launcher.LaunchError as exc:
         print(f'launch: error: {exc}', file=sys.stderr)
         return 2
-    if options.dry_run:
-        # The params files stay, so that the printed command lines can be run by hand.
-        print(launcher.format_specs(specs))
-        return 0
-    return launcher.run(specs)
+    # The nodes' parameter files in one folder per run, removed with it; a supervisor that
+    # may have to SIGKILL this process names the folder ($SMOG_LAUNCH_PARAMS_DIR) and removes
+    # it itself.
+    given = os.environ.get(PARAMS_DIR_ENV)
+    params_dir = given or tempfile.mkdtemp(prefix='smog_launch_')
+    try:
+        try:
+            specs = description.resolve(arguments, params_dir=params_dir)
+        except launcher.LaunchError as exc:
+            print(f'launch: error: {exc}', file=sys.stderr)
+            return 2
+        return launcher.run(specs)
+    finally:
+        if not given:
+            shutil.rmtree(params_dir, ignore_errors=True)
 
 
 if __name__ == '__main__':

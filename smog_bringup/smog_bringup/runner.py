@@ -16,13 +16,17 @@ copied to ``stream`` when given.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, MutableMapping
 from typing import Optional, TextIO
+
+from . import launch_main
 
 __all__ = ['MissionRunner', 'RunnerTimeout', 'isolate_ros_graph']
 
@@ -66,6 +70,9 @@ class MissionRunner:
         self.cmd += [f'{k}:={v}' for k, v in dict(arguments).items()]
         env = dict(os.environ if env is None else env)
         env.setdefault('PYTHONUNBUFFERED', '1')   # the nodes' lines as they print them
+        # The runner's parameter files: ours to remove, even after a SIGKILL of the runner.
+        self.params_dir = tempfile.mkdtemp(prefix='smog_launch_')
+        env[launch_main.PARAMS_DIR_ENV] = self.params_dir
         self.lines: list[str] = []
         self.stream = stream
         self.started = self.last_output = time.monotonic()
@@ -152,4 +159,5 @@ class MissionRunner:
     def _reap(self, timeout: Optional[float]) -> int:
         status = self.proc.wait(timeout=timeout)
         self._reader.join(timeout=5)
+        shutil.rmtree(self.params_dir, ignore_errors=True)
         return status

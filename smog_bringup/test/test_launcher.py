@@ -475,11 +475,13 @@ def test_sigint_reaches_every_child_and_the_runner_exits_0(prefix, launch_file):
 
 
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='PR_SET_PDEATHSIG is Linux')
-def test_children_do_not_outlive_a_killed_runner(prefix, launch_file, gone):
+def test_children_do_not_outlive_a_killed_runner(prefix, launch_file, gone, tmp_path):
     # The children are in sessions of their own; SIGKILL of the runner must still end them.
+    # Its parameter files go where its supervisor (here: this test) cleans up.
     path = launch_file('launch:\n' + node('talker') + '\n')
     runner = subprocess.Popen([sys.executable, '-m', 'smog_bringup.launch_main', path],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, SMOG_LAUNCH_PARAMS_DIR=str(tmp_path)))
     assert runner.stdout.readline() == '[talker-1] ready\n'
     pid = int(next(line for line in iter(runner.stderr.readline, '')
                    if 'process started with pid' in line).split('[')[-1].rstrip(']\n'))
