@@ -20,24 +20,31 @@ WATCH = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def mission_topics(n_drones: int) -> list:
+    """(topic, type, QoS) of the slot protocol, for drones drone_0 .. n-1."""
+    topics = [('/smog/global_state', GlobalState), ('/smog/rewards', RewardSplit),
+              ('/smog/episode_start', EpisodeStart)]
+    for i in range(n_drones):
+        topics += [(f'/drone_{i}/waypoint', Waypoint), (f'/drone_{i}/observation', Observation)]
+    return [(topic, kind, WATCH) for topic, kind in topics]
+
+
 class Observer:
-    """Records every mission message, in arrival order, on a background executor."""
+    """Records every message of some topics (default: the mission's), in arrival order, on a
+    background executor."""
 
     count = 0
 
-    def __init__(self, n_drones: int):
+    def __init__(self, n_drones: int, topics=None, name='mission_observer'):
         if not rclpy.ok():
             rclpy.init()
         Observer.count += 1
-        self.node = rclpy.create_node(f'mission_observer_{os.getpid()}_{Observer.count}')
+        self.node = rclpy.create_node(f'{name}_{os.getpid()}_{Observer.count}')
         self.lock = threading.Lock()
         self.log = defaultdict(list)
-        topics = [('/smog/global_state', GlobalState), ('/smog/rewards', RewardSplit),
-                  ('/smog/episode_start', EpisodeStart)]
-        for i in range(n_drones):
-            topics += [(f'/drone_{i}/waypoint', Waypoint), (f'/drone_{i}/observation', Observation)]
-        for topic, kind in topics:
-            self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), WATCH)
+        for topic, kind, profile in topics or mission_topics(n_drones):
+            self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m),
+                                          profile)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)

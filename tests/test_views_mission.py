@@ -5,16 +5,12 @@ comes late is sent the current views at once, and views:=false leaves the node o
 import re
 import subprocess
 import sys
-import threading
-import time
 from collections import defaultdict
 
 import numpy as np
 import pytest
-import rclpy
 from mission_harness import WATCH, Mission, Observer
 from nav_msgs.msg import OccupancyGrid
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -27,48 +23,14 @@ VOLATILE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
 
-class Viewer:
-    """What a viewer receives on the view topics (and the background map), on its own thread."""
-
-    count = 0
+class Viewer(Observer):
+    """What a viewer receives on the view topics (and the background map)."""
 
     def __init__(self):
-        if not rclpy.ok():
-            rclpy.init()
-        Viewer.count += 1
-        self.node = rclpy.create_node(f'views_viewer_{Viewer.count}')
-        self.lock = threading.Lock()
-        self.log = defaultdict(list)
         topics = [(f'/smog/view/{g}_grid', OccupancyGrid, WATCH) for g in GRIDS]
         topics += [('/smog/view/markers', MarkerArray, VOLATILE),
                    ('/smog/background', PollutionMap, WATCH)]
-        for topic, kind, profile in topics:
-            self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m),
-                                          profile)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def _add(self, topic, msg):
-        with self.lock:
-            self.log[topic].append(msg)
-
-    def get(self, topic):
-        with self.lock:
-            return list(self.log[topic])
-
-    def wait_for(self, predicate, timeout, what):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self):
-                return
-            time.sleep(0.05)
-        raise AssertionError(f'timed out after {timeout} s waiting for {what}')
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
+        super().__init__(N, topics, name='views_viewer')
 
 
 @pytest.fixture
