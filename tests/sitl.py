@@ -1,7 +1,8 @@
 """Start and stop ArduPilot Copter SITL instances for tests.
 
 The binary is a setting, never assumed: $SMOG_SITL_BINARY, else ../shared/sitl/arducopter
-next to the repository (the prebuilt copy described in shared/sitl/README.md). Its default
+next to the repository (the prebuilt copy described in shared/sitl/README.md), else
+arducopter on PATH. Its default
 parameters are copter.parm beside the binary, or $SMOG_SITL_DEFAULTS.
 
 Instance i listens on loopback TCP 5760 + 10 i (SERIAL0), 5762 + 10 i (SERIAL1) and
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 from smog_drone_sim.sitl import command as sitl_command
+from smog_drone_sim.sitl import find_binary as product_find_binary
 
 __all__ = ['CMAC', 'Sitl', 'find_binary', 'free_instances', 'require_binary']
 
@@ -32,16 +34,15 @@ CMAC = (-35.363261, 149.165230, 584.0, 0.0)
 
 
 def find_binary() -> tuple[Path | None, str]:
-    """(binary, '') if a runnable SITL binary is configured, else (None, why not)."""
-    given = os.environ.get('SMOG_SITL_BINARY')
-    path = Path(given) if given else DEFAULT_BINARY
-    origin = '$SMOG_SITL_BINARY' if given else 'the default location'
-    if not path.is_file():
-        return None, (f'no ArduPilot SITL binary at {path} ({origin}); set SMOG_SITL_BINARY '
-                      'to an arducopter SITL build to run these tests')
-    if not os.access(path, os.X_OK):
-        return None, f'SITL binary {path} ({origin}) is not executable'
-    return path, ''
+    """(binary, '') if a runnable SITL binary is configured, else (None, why not): the
+    product's lookup ($SMOG_SITL_BINARY, then PATH), with the bundled test copy first when
+    the variable is unset."""
+    given = '' if os.environ.get('SMOG_SITL_BINARY') or not DEFAULT_BINARY.exists() \
+        else str(DEFAULT_BINARY)
+    try:
+        return product_find_binary(given), ''
+    except FileNotFoundError as exc:
+        return None, f'{exc} (tests also look for {DEFAULT_BINARY})'
 
 
 def _defaults_for(binary: Path) -> Path | None:
