@@ -134,8 +134,10 @@ def view_from_state(grid: Grid, episode: int, step: int, cells, budgets, active,
 
 
 def view_from_env(env, episode: int = 0) -> TeamView:
-    """The TeamView of a SmogParallelEnv's current slot (the env keeps no episode counter:
-    pass the episode number the policy's randomness should be keyed on)."""
+    """The TeamView of a SmogParallelEnv's current slot. `episode` keys the policy's
+    randomness; env.episode (resets since the last seeded one) is not used, so that an
+    evaluation episode played alone draws what it draws in a sequence (run_episode passes
+    the reset seed)."""
     asm = env.assimilation
     if asm.result is None:
         raise RuntimeError('view_from_env before env.reset()')
