@@ -90,9 +90,10 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from .c51 import BatchedC51, C51Config, Learner
+from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
+from .learner import Learner
 from .observation import obs_dim
 from .policies import GreedyVariance, Lawnmower, LearnedPolicy, RandomNavigation, run_episode
 from .replay import MultiAgentReplayBuffer

@@ -14,11 +14,11 @@ from smog_planner.c51 import (
     BatchedC51,
     C51Config,
     CheckpointError,
-    Learner,
     categorical_projection,
     linear_epsilon,
     support_bounds,
 )
+from smog_planner.learner import Learner
 from smog_planner.replay import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
