@@ -3,24 +3,13 @@
 No ROS here: the bridge node constructs a `MavlinkVehicle`, calls `start()`, `goto()`,
 `goto_cell()`, `land()` and `close()`, and reads the `state` snapshot from its timers. All
 calls return at once; the MAVLink I/O runs on the vehicle's own daemon thread, which is the
-only user of the pymavlink connection (the node never touches it).
+only user of the link (mavlink_link.MavlinkLink: connection, heartbeats, telemetry requests,
+commands and their ACKs, signing; the node never touches it).
 
-Behaviour, in MAVLink messages (ArduPilot Copter, as MAVROS and MAVProxy drive it):
+The flight, in MAVLink messages (ArduPilot Copter, as MAVROS and MAVProxy drive it):
 
-- The bridge is MAVLink system `source_system` (245 by default; not 255, so a ground station
-  keeps its usual id) and component MAV_COMP_ID_ONBOARD_COMPUTER, and sends HEARTBEAT
-  (MAV_TYPE_ONBOARD_CONTROLLER) every `gcs_heartbeat_s`. ArduPilot's GCS failsafe watches
-  only MAV_GCS_SYSID (SYSID_MYGCS before 4.7; 255 by default): set source_system=255 to
-  make it watch the bridge.
-- The vehicle is the first autopilot heard (HEARTBEAT from a component whose autopilot is
-  not MAV_AUTOPILOT_INVALID), or `target_system`. On its first heartbeat the bridge asks
-  for telemetry with MAV_CMD_SET_MESSAGE_INTERVAL (GLOBAL_POSITION_INT, SYS_STATUS) and for
-  HOME_POSITION with MAV_CMD_REQUEST_MESSAGE, repeated until it arrives (ArduPilot ACKs the
-  request but has no home until its EKF has an origin).
-- Every COMMAND_LONG waits for its COMMAND_ACK: at most one command is in flight (ACKs
-  name only the command id), a missing ACK is resent `command_retries` times with the
-  confirmation field counting up, MAV_RESULT_IN_PROGRESS extends the wait, and a refusal is
-  an error carrying the MAV_RESULT name (`state.error`, phase 'failed').
+- A refused command is an error carrying the MAV_RESULT name (`state.error`, phase
+  'failed'); a new goal tries again.
 - goto(): MAV_CMD_DO_SET_MODE (GUIDED, custom mode 4), MAV_CMD_COMPONENT_ARM_DISARM, and
   MAV_CMD_NAV_TAKEOFF sent the moment the arm ACK arrives (Copter disarms an idle armed
   vehicle after ~10 s of simulated time, 1 s wall at SITL speedup 10). Refusals of the mode
@@ -32,15 +21,17 @@ Behaviour, in MAVLink messages (ArduPilot Copter, as MAVROS and MAVProxy drive i
   ACK and may be lost) until the vehicle's own GLOBAL_POSITION_INT is within
   `arrival_radius_m` of the target, horizontally and in altitude, at a ground speed below
   `arrival_speed_m_s`. Then it hovers there (GUIDED holds the last target).
-- land(): MAV_CMD_NAV_LAND; landed once the heartbeat says disarmed (Copter disarms itself
-  after touchdown).
-- Link: no vehicle HEARTBEAT for `heartbeat_timeout_s` -> link 'lost'; commands wait (their
-  retries are not spent on a dead link). When heartbeats return, `link_policy` 'resume'
-  resends the command in flight and the target; 'land' lands. `state.recovery` says which.
-- Signing: with `signing_key` every message sent is MAVLink 2 signed and unsigned or
-  wrongly signed messages from the vehicle are dropped. `install_signing_key` first sends
-  SETUP_SIGNING to the vehicle (use it only over a trusted link, e.g. USB or SITL SERIAL0,
-  which ArduPilot never requires to be signed) and accepts unsigned messages on that link.
+- land(): MAV_CMD_NAV_LAND; phase 'landing' from the moment it is sent, 'landed' once the
+  heartbeats say disarmed (Copter disarms itself after touchdown), whatever the goal by then.
+- goto() while landing (NAV_LAND sent, acknowledged or not) takes control back: while the
+  vehicle is still above half the flight altitude, GUIDED again and on to the target; lower,
+  the landing is let finish and the vehicle takes off again as from the ground. A Copter
+  switched to GUIDED just before touchdown would sit armed on the ground taking no targets
+  (GUIDED ignores them while landed) until it disarms, so near the ground waiting is the
+  robust choice. A NAV_LAND answer that comes after a goto replaced the land is ignored.
+- Link: while it is lost, goals wait. When heartbeats return, `link_policy` 'resume'
+  resends the target; 'land' lands. `state.recoveries` counts the returns and
+  `state.recovery` names the policy applied at the last one.
 
 Frames: targets and positions are in the ENU `map` frame, converted with `geo` through the
 map's geodetic origin. Positions come from GLOBAL_POSITION_INT, not LOCAL_POSITION_NED,
@@ -54,7 +45,6 @@ All times are wall-clock seconds (time.monotonic), whatever the SITL speedup.
 from __future__ import annotations
 
 import collections
-import hashlib
 import logging
 import math
 import threading
@@ -64,40 +54,21 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 
 from .geo import Geodetic, enu_to_geodetic, geodetic_to_enu
+from .mavlink_link import MavlinkLink, mav_name, signing_key_bytes
 
 __all__ = ['Arrival', 'MavlinkVehicle', 'VehicleConfig', 'VehicleState', 'signing_key_bytes']
 
 M = mavutil.mavlink
 COPTER_GUIDED = 4
-POSITION_ONLY = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                 | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                 | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                 | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-                 | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)  # 0x0DF8
 NAN = float('nan')
 LINK_POLICIES = ('resume', 'land')
 MAX_REPORTS = 20  # refusals / pre-arm texts kept in the state
-
-
-def _name(enum: str, value: int) -> str:
-    entry = M.enums[enum].get(value)
-    return entry.name if entry is not None else f'{enum}({value})'
-
-
-def signing_key_bytes(key) -> bytes:
-    """A 32-byte MAVLink 2 secret key; a str is a passphrase hashed with SHA-256 (MAVProxy's
-    `signing setup <passphrase>` convention)."""
-    if isinstance(key, str):
-        return hashlib.sha256(key.encode()).digest()
-    key = bytes(key)
-    if len(key) != 32:
-        raise ValueError(f'a MAVLink signing key has 32 bytes, got {len(key)}')
-    return key
+AIRBORNE = ('takeoff', 'hover', 'flying', 'arrived')
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Settings of one vehicle link; times in wall seconds."""
+    """Settings of one vehicle and its link (mavlink_link); times in wall seconds."""
 
     # pymavlink URL: SITL instance i is tcp:127.0.0.1:<5760 + 10 i>; also udpin:..., /dev/tty...
     url: str = 'tcp:127.0.0.1:5760'
@@ -124,7 +95,7 @@ class VehicleConfig:
     setpoint_period_s: float = 1.0
     home_request_s: float = 1.0
     reconnect_s: float = 1.0
-    signing_key: bytes | str | None = None
+    signing_key: bytes | str | None = None  # see signing_key_bytes
     install_signing_key: bool = False
 
     def __post_init__(self):
@@ -133,6 +104,8 @@ class VehicleConfig:
                              f'got {self.link_policy!r}')
         if self.install_signing_key and self.signing_key is None:
             raise ValueError('install_signing_key needs a signing_key')
+        if self.signing_key:
+            signing_key_bytes(self.signing_key)  # a bad key fails here, not on the I/O thread
         for name in ('altitude_m', 'arrival_radius_m', 'telemetry_hz', 'gcs_heartbeat_s',
                      'heartbeat_timeout_s', 'command_timeout_s', 'setpoint_period_s'):
             if not getattr(self, name) > 0:
@@ -177,7 +150,8 @@ class VehicleState:
     arm_refusals: tuple[str, ...]  # MAV_RESULT names of refused mode/arm commands
     prearm_texts: tuple[str, ...]  # STATUSTEXT 'PreArm:'/'Arm:' reasons seen
     link_losses: int
-    recovery: str  # action at the last link return: '', 'resume' or 'land'
+    recoveries: int  # link returns handled (each applies link_policy): compare to spot a new one
+    recovery: str  # policy applied at the last link return: '', 'resume' or 'land'
     statustext: str  # the latest STATUSTEXT
     error: str  # '' unless phase is 'failed'
 
@@ -190,14 +164,6 @@ class _Goal:
     north: float = NAN
 
 
-class _Command:
-    __slots__ = ('command', 'params', 'on_result', 'attempts', 'sent_at')
-
-    def __init__(self, command, params, on_result):
-        self.command, self.params, self.on_result = command, params, on_result
-        self.attempts, self.sent_at = 0, 0.0
-
-
 class MavlinkVehicle:
     """One vehicle over one MAVLink link, driven from its own I/O thread."""
 
@@ -206,21 +172,13 @@ class MavlinkVehicle:
         self.name = name or config.url
         # Anything with debug/info/warning/error(str): a logging.Logger or an rclpy logger.
         self._log = logger or logging.getLogger(f'{__name__}.{self.name}')
-        self._key = signing_key_bytes(config.signing_key) if config.signing_key else None
+        self._mav = MavlinkLink(config, self._log, self.name, on_up=self._on_link_up,
+                                on_back=self._on_link_back, on_message=self._handle,
+                                on_error=self._fail)
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._conn = None  # owned by the I/O thread
-        self._fresh_conn = False
-        self._t0 = time.monotonic()
-        self._next_connect = 0.0
-        # Vehicle, as last reported.
-        self._sysid = config.target_system
-        self._compid = 1
-        self._last_hb: float | None = None
-        self._hb_count = 0
-        self._link = 'never'
-        self._mode, self._armed = '', False
+        # Vehicle, as last reported (mode and armed: self._mav).
         self._volts = self._remaining = NAN
         self._geo: Geodetic | None = None
         self._enu = (NAN, NAN, NAN)
@@ -236,15 +194,12 @@ class MavlinkVehicle:
         self._target: tuple[float, float] | None = None
         self._arrival: Arrival | None = None
         self._odometer, self._anchor, self._leg_start = 0.0, None, 0.0
-        self._queue: collections.deque[_Command] = collections.deque()
-        self._command: _Command | None = None
-        self._next_gcs_hb = self._next_home = self._next_try = self._next_setpoint = 0.0
-        self._home_pending = False
+        self._next_try = self._next_setpoint = 0.0
         self._phase_since = 0.0
         self._hb_at_phase = 0
         self._refusals: collections.deque[str] = collections.deque(maxlen=MAX_REPORTS)
         self._prearm: collections.deque[str] = collections.deque(maxlen=MAX_REPORTS)
-        self._link_losses, self._recovery = 0, ''
+        self._recoveries, self._recovery = 0, ''
 
     # ---- the node's side: non-blocking -------------------------------------------------
 
@@ -313,16 +268,17 @@ class MavlinkVehicle:
             return self._goal_seq
 
     def _snapshot(self) -> VehicleState:
-        since = math.inf if self._last_hb is None else time.monotonic() - self._last_hb
+        mav = self._mav
+        since = math.inf if mav.last_heartbeat is None else time.monotonic() - mav.last_heartbeat
         return VehicleState(
-            link=self._link, seconds_since_heartbeat=since, phase=self._phase, mode=self._mode,
-            armed=self._armed, battery_voltage=self._volts, battery_remaining=self._remaining,
+            link=mav.state, seconds_since_heartbeat=since, phase=self._phase, mode=mav.mode,
+            armed=mav.armed, battery_voltage=self._volts, battery_remaining=self._remaining,
             position=self._enu, altitude_m=self._rel_alt, ground_speed_m_s=self._speed,
             home=self._home, map_origin=self._origin,
             goal=self._goal.id if self._goal else 0, target=self._target,
             arrival=self._arrival, odometer_m=self._odometer,
             arm_refusals=tuple(self._refusals), prearm_texts=tuple(self._prearm),
-            link_losses=self._link_losses, recovery=self._recovery,
+            link_losses=mav.losses, recoveries=self._recoveries, recovery=self._recovery,
             statustext=self._statustext, error=self._error)
 
     # ---- the I/O thread ---------------------------------------------------------------
@@ -330,92 +286,45 @@ class MavlinkVehicle:
     def _run(self):
         try:
             while not self._stop.is_set():
-                if self._conn is None and not self._connect():
+                msgs = self._mav.receive()
+                if msgs is None:  # not connected (yet)
                     self._stop.wait(0.05)
                     continue
-                msgs = self._receive()
                 with self._cond:
                     now = time.monotonic()
                     for msg in msgs:
-                        self._handle(msg, now)
-                    self._tick(now)
+                        self._mav.handle(msg, now)
+                    self._mav.tick(now)
+                    if self._mav.state == 'ok':
+                        self._advance(now)
                     self._cond.notify_all()
         except Exception as e:  # a bug or a bad URL must show in the state, not vanish
             with self._cond:
                 self._fail(f'I/O thread stopped: {e!r}')
                 self._cond.notify_all()
         finally:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+            self._mav.close()
 
-    def _connect(self) -> bool:
-        now = time.monotonic()
-        if now < self._next_connect:
-            return False
-        self._next_connect = now + self.config.reconnect_s
-        try:
-            # One TCP attempt per call (retries=0), this loop paces them; autoreconnect makes
-            # pymavlink redial at EOF instead of reporting it on every read.
-            conn = mavutil.mavlink_connection(
-                self.config.url, baud=self.config.baud, source_system=self.config.source_system,
-                source_component=self.config.source_component, autoreconnect=True, retries=0)
-        except OSError as e:
-            self._log.debug(f'{self.name}: cannot open {self.config.url}: {e}')
-            return False
-        if conn.WIRE_PROTOCOL_VERSION != '2.0':
-            # pymavlink starts in MAVLink 1 and replaces its encoder (dropping any signing
-            # setup) at the first MAVLink 2 byte: switch now, the way it would.
-            conn.auto_mavlink_version(bytes([253]))
-        if self._key is not None:
-            # Unsigned messages from the vehicle are accepted only while installing the key:
-            # the vehicle cannot sign before it has it.
-            conn.setup_signing(self._key, sign_outgoing=True,
-                               allow_unsigned_callback=(lambda mav, msg_id: True)
-                               if self.config.install_signing_key else None)
-        self._conn, self._fresh_conn = conn, True
-        self._log.info(f'{self.name}: opened {self.config.url}')
-        return True
+    # ---- from the link ------------------------------------------------------------------
 
-    def _receive(self) -> list:
-        try:
-            first = self._conn.recv_match(blocking=True, timeout=0.02)
-            msgs = []
-            while first is not None and len(msgs) < 200:
-                msgs.append(first)
-                first = self._conn.recv_msg()
-            return msgs
-        except OSError as e:
-            self._log.warning(f'{self.name}: link error {e}; reconnecting')
-            self._conn.close()
-            self._conn = None
-            return []
+    def _on_link_up(self, now):
+        self._enter('idle', now)
 
-    def _send(self, fn, *args):
-        try:
-            fn(*args)
-        except OSError as e:
-            self._log.warning(f'{self.name}: send failed: {e}')
-
-    # ---- incoming messages ------------------------------------------------------------
+    def _on_link_back(self, now, silence):
+        policy = self.config.link_policy
+        self._recoveries += 1
+        self._recovery = policy
+        self._log.warning(f'{self.name}: link back after {silence:.1f} s without heartbeat, '
+                          f'in {self._phase}; policy {policy}')
+        if policy == 'land':
+            self._goal_seq += 1
+            self._goal = _Goal(self._goal_seq, 'land')
+        else:
+            self._next_setpoint = now
 
     def _handle(self, msg, now):
         kind = msg.get_type()
-        if kind == 'BAD_DATA':
-            return
-        src = msg.get_srcSystem()
-        if kind == 'HEARTBEAT':
-            if msg.autopilot == M.MAV_AUTOPILOT_INVALID or (self._sysid is not None
-                                                            and src != self._sysid):
-                return
-            if self._last_hb is not None and msg.get_srcComponent() != self._compid:
-                return
-            self._on_heartbeat(msg, now)
-        elif src != self._sysid:
-            return
-        elif kind == 'COMMAND_ACK':
-            self._on_ack(msg, now)
-        elif kind == 'GLOBAL_POSITION_INT':
+        if kind == 'GLOBAL_POSITION_INT':
             self._on_position(msg)
         elif kind == 'HOME_POSITION':
             self._on_home(msg)
@@ -424,37 +333,6 @@ class MavlinkVehicle:
             self._remaining = NAN if msg.battery_remaining < 0 else msg.battery_remaining / 100.0
         elif kind == 'STATUSTEXT':
             self._on_statustext(msg)
-
-    def _on_heartbeat(self, msg, now):
-        self._sysid, self._compid = msg.get_srcSystem(), msg.get_srcComponent()
-        self._mode = mavutil.mode_string_v10(msg)
-        self._armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        silence = now - self._last_hb if self._last_hb is not None else 0.0
-        self._last_hb = now
-        self._hb_count += 1
-        if self._link == 'lost':
-            self._link = 'ok'
-            self._recover(now, silence)
-        elif self._link == 'never':
-            self._link = 'ok'
-            self._log.info(f'{self.name}: vehicle {self._sysid}/{self._compid} '
-                           f'{self._mode} {"armed" if self._armed else "disarmed"}')
-            self._enter('idle', now)
-        if self._fresh_conn:
-            self._fresh_conn = False
-            if self.config.install_signing_key:
-                # SETUP_SIGNING has no ACK; ArduPilot refuses it while armed (it says so in a
-                # STATUSTEXT).
-                stamp = int((time.time() - 1420070400) * 1e5)  # 10 us units since 2015-01-01
-                self._send(self._conn.mav.setup_signing_send, self._sysid, self._compid,
-                           self._key, stamp)
-            self._request_telemetry()
-
-    def _request_telemetry(self):
-        interval_us = 1e6 / self.config.telemetry_hz
-        for msg_id, us in ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, interval_us),
-                           (M.MAVLINK_MSG_ID_SYS_STATUS, 1e6)):
-            self._command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, us))
 
     def _on_position(self, msg):
         if msg.lat == 0 and msg.lon == 0:  # no fix yet
@@ -465,7 +343,7 @@ class MavlinkVehicle:
         if self._origin is None:
             return
         self._enu = geodetic_to_enu(self._origin, *self._geo)
-        if not self._armed:
+        if not self._mav.armed:
             self._anchor = None
             return
         # Sum steps of at least 0.5 m: hover jitter of centimetres must not spend budget.
@@ -496,125 +374,36 @@ class MavlinkVehicle:
         else:
             self._log.info(f'{self.name}: vehicle says: {text}')
 
-    # ---- commands -----------------------------------------------------------------------
+    # ---- the flight -------------------------------------------------------------------
 
-    def _command_long(self, command, params=(), on_result=None, first=False):
-        """Queue a COMMAND_LONG; on_result(MAV_RESULT or None for no ACK) runs on its ACK;
-        by default anything but ACCEPTED is an error."""
-        params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
-        cmd = _Command(command, params, on_result or self._require_accepted(command))
-        if first:
-            self._queue.appendleft(cmd)
-        else:
-            self._queue.append(cmd)
-        self._service_commands(time.monotonic())
+    def _command(self, command, params=(), on_result=None, first=False):
+        """Queue a COMMAND_LONG; by default anything but ACCEPTED is an error."""
+        self._mav.command(command, params, on_result or self._require_accepted(command), first)
 
     def _require_accepted(self, command):
         def check(result):
             if result != M.MAV_RESULT_ACCEPTED:
-                self._fail(self._refusal(command, result))
+                self._fail(self._mav.refusal(command, result))
         return check
-
-    def _refusal(self, command, result) -> str:
-        if result is None:
-            return (f'no COMMAND_ACK for {_name("MAV_CMD", command)} after '
-                    f'{1 + self.config.command_retries} tries')
-        return f'{_name("MAV_CMD", command)} refused: {_name("MAV_RESULT", result)}'
-
-    def _service_commands(self, now):
-        if self._link != 'ok' or self._conn is None:
-            return
-        cmd = self._command
-        if cmd is None:
-            if not self._queue:
-                return
-            cmd = self._command = self._queue.popleft()
-        elif now - cmd.sent_at < self.config.command_timeout_s:
-            return
-        elif cmd.attempts > self.config.command_retries:
-            self._command = None
-            self._log.warning(f'{self.name}: {self._refusal(cmd.command, None)}')
-            cmd.on_result(None)
-            self._service_commands(now)
-            return
-        # confirmation = 0 on the first try, then counts the resends (MAVLink command protocol).
-        self._send(self._conn.mav.command_long_send, self._sysid, self._compid, cmd.command,
-                   min(cmd.attempts, 255), *cmd.params)
-        cmd.attempts += 1
-        cmd.sent_at = now
-
-    def _on_ack(self, msg, now):
-        cmd = self._command
-        if cmd is None or msg.command != cmd.command:
-            return
-        # ArduPilot addresses ACKs to the sender; 0 would be a broadcast.
-        if msg.target_system not in (0, self.config.source_system):
-            return
-        if msg.result == M.MAV_RESULT_IN_PROGRESS:
-            cmd.sent_at = now
-            return
-        self._command = None
-        self._log.debug(f'{self.name}: {_name("MAV_CMD", cmd.command)} -> '
-                        f'{_name("MAV_RESULT", msg.result)}')
-        cmd.on_result(msg.result)
-        self._service_commands(now)
-
-    # ---- the flight -------------------------------------------------------------------
 
     def _enter(self, phase, now):
         if phase != self._phase:
             self._log.info(f'{self.name}: {self._phase} -> {phase}')
-        self._phase, self._phase_since, self._hb_at_phase = phase, now, self._hb_count
+        self._phase, self._phase_since, self._hb_at_phase = phase, now, self._mav.heartbeats
 
     def _fail(self, why):
         self._error = why
         self._log.error(f'{self.name}: {why}')
-        self._queue.clear()
-        self._home_pending = False
+        self._mav.clear_queue()
         self._enter('failed', time.monotonic())
 
     def _heartbeats_since_phase(self) -> int:
         # A heartbeat received right after an ACK may predate it: only the second one after
         # a phase change is trusted to show the vehicle's new armed state.
-        return self._hb_count - self._hb_at_phase
+        return self._mav.heartbeats - self._hb_at_phase
 
-    def _tick(self, now):
-        if self._conn is not None and now >= self._next_gcs_hb:
-            self._next_gcs_hb = now + self.config.gcs_heartbeat_s
-            self._send(self._conn.mav.heartbeat_send, M.MAV_TYPE_ONBOARD_CONTROLLER,
-                       M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
-        if self._link == 'ok' and now - self._last_hb > self.config.heartbeat_timeout_s:
-            self._link = 'lost'
-            self._link_losses += 1
-            self._log.warning(f'{self.name}: link lost (no heartbeat for '
-                              f'{now - self._last_hb:.1f} s)')
-        if self._link != 'ok':
-            return
-        self._service_commands(now)
-        if self._home is None and not self._home_pending and now >= self._next_home:
-            self._home_pending = True
-            self._command_long(M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_HOME_POSITION,),
-                               on_result=self._on_home_requested)
-        self._advance(now)
-
-    def _on_home_requested(self, result):
-        # Any answer only means "not yet" until HOME_POSITION itself arrives: ask again.
-        self._home_pending = False
-        self._next_home = time.monotonic() + self.config.home_request_s
-
-    def _recover(self, now, silence):
-        policy = self.config.link_policy
-        self._recovery = policy
-        self._log.warning(f'{self.name}: link back after {silence:.1f} s without heartbeat, '
-                          f'in {self._phase}; policy {policy}')
-        if self._command is not None:
-            self._command.sent_at = now - self.config.command_timeout_s  # resend now
-            self._command.attempts = min(self._command.attempts, 1)
-        if policy == 'land':
-            self._goal_seq += 1
-            self._goal = _Goal(self._goal_seq, 'land')
-        else:
-            self._next_setpoint = now
+    def _disarmed(self) -> bool:
+        return not self._mav.armed and self._heartbeats_since_phase() >= 2
 
     def _advance(self, now):
         goal = self._goal
@@ -625,6 +414,8 @@ class MavlinkVehicle:
             self._new_goal(goal, now)
         if self._phase == 'failed':
             return
+        if self._phase == 'landing' and self._disarmed():
+            self._enter('landed', now)  # whatever the goal: a goto takes off again from here
         if goal.kind == 'land':
             self._advance_land(now)
             return
@@ -637,6 +428,8 @@ class MavlinkVehicle:
             self._preflight(now)
         elif self._phase == 'takeoff':
             self._climb(now)
+        elif self._phase == 'landing':
+            self._retake(now)
         elif self._phase in ('hover', 'flying', 'arrived'):
             self._fly(goal, now)
 
@@ -644,34 +437,59 @@ class MavlinkVehicle:
         if self._phase == 'failed':
             self._error = ''
             self._enter('hover' if self._airborne() else 'idle', now)
-            self._request_telemetry()
+            self._mav.request_telemetry()
         if self._phase == 'preflight' and goal.kind == 'land':
-            self._queue.clear()  # abandon the arming sequence
+            self._mav.clear_queue()  # abandon the arming sequence
         if goal.kind == 'goto':
             self._target = (goal.east, goal.north)
 
     def _airborne(self) -> bool:
-        return self._armed and self._rel_alt >= 0.5 * self.config.altitude_m
+        return self._mav.armed and self._rel_alt >= 0.5 * self.config.altitude_m
+
+    def _flying_wanted(self) -> bool:
+        # An ACK can answer a command of a goal the node has since replaced.
+        return self._goal is not None and self._goal.kind == 'goto'
 
     def _advance_land(self, now):
-        if self._phase == 'landing':
-            if not self._armed and self._heartbeats_since_phase() >= 2:
-                self._enter('landed', now)
-        elif self._armed or self._phase in ('takeoff', 'hover', 'flying', 'arrived'):
-            if self._command is None and not self._queue:
-                self._command_long(M.MAV_CMD_NAV_LAND, on_result=self._on_land_result)
-        elif self._phase != 'landed':
+        if self._phase in ('landing', 'landed'):
+            return
+        if self._mav.armed or self._phase in AIRBORNE:
+            # Sent once nothing else is pending, so that no earlier command's answer moves
+            # the phase after this; 'landing' at once: the vehicle may be descending before
+            # its ACK, and a goto arriving meanwhile must know.
+            if not self._mav.busy:
+                self._command(M.MAV_CMD_NAV_LAND, on_result=self._on_land_result)
+                self._enter('landing', now)
+        else:
             self._enter('landed', now)
 
     def _on_land_result(self, result):
+        # Accepted: already 'landing'. Refused after a goto replaced the land: ignored, as
+        # that goto takes control back anyway.
+        if result != M.MAV_RESULT_ACCEPTED and not self._flying_wanted():
+            self._fail(self._mav.refusal(M.MAV_CMD_NAV_LAND, result))
+
+    def _retake(self, now):
+        # A goto while landing: GUIDED again only while clearly in the air (see the module
+        # docstring); lower, the landing ends in 'landed' and the ground sequence follows.
+        # Waits for a NAV_LAND still in flight: GUIDED must be the last word.
+        if self._mav.busy or not self._airborne():
+            return
+        self._log.info(f'{self.name}: goto while landing, at {self._rel_alt:.1f} m: GUIDED again')
+        self._command(M.MAV_CMD_DO_SET_MODE, (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED),
+                      on_result=self._on_retake_result)
+
+    def _on_retake_result(self, result):
         if result == M.MAV_RESULT_ACCEPTED:
-            self._enter('landing', time.monotonic())
-        else:
-            self._fail(self._refusal(M.MAV_CMD_NAV_LAND, result))
+            if self._phase == 'landing':
+                # Hovering in GUIDED, whatever the goal now: a land goal lands from there.
+                self._takeoff_done(time.monotonic())
+        elif self._flying_wanted():
+            self._fail(self._mav.refusal(M.MAV_CMD_DO_SET_MODE, result))
 
     def _preflight(self, now):
         cfg = self.config
-        if self._command is not None or self._queue or now < self._next_try:
+        if self._mav.busy or now < self._next_try:
             return
         if now - self._phase_since > cfg.arm_timeout_s:
             last = self._prearm[-1] if self._prearm else (self._refusals[-1] if self._refusals
@@ -681,32 +499,27 @@ class MavlinkVehicle:
             return
         if self._home is None or self._origin is None or self._geo is None:
             return  # no position estimate yet: HOME_POSITION is still being requested
-        if self._mode == 'GUIDED' and self._armed and \
+        if self._mav.mode == 'GUIDED' and self._mav.armed and \
                 self._rel_alt >= cfg.takeoff_fraction * cfg.altitude_m:
             self._takeoff_done(now)  # already up there (e.g. a bridge restarted in flight)
             return
         # The whole sequence is sent again after any refusal: a mode set from a stale
         # heartbeat's point of view costs one ACK round trip, a skipped one a refused arming.
-        self._command_long(M.MAV_CMD_DO_SET_MODE,
-                           (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED),
-                           on_result=self._on_mode_result)
+        self._command(M.MAV_CMD_DO_SET_MODE, (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED),
+                      on_result=self._on_mode_result)
 
     def _retry_preflight(self, command, result):
-        self._refusals.append(_name('MAV_RESULT', result) if result is not None else 'no ACK')
-        self._log.warning(f'{self.name}: {self._refusal(command, result)}; '
+        self._refusals.append(mav_name('MAV_RESULT', result) if result is not None else 'no ACK')
+        self._log.warning(f'{self.name}: {self._mav.refusal(command, result)}; '
                           f'retrying in {self.config.arm_retry_s:g} s')
         self._next_try = time.monotonic() + self.config.arm_retry_s
-
-    def _flying_wanted(self) -> bool:
-        # An ACK can answer a command of a goal the node has since replaced by land().
-        return self._goal is not None and self._goal.kind == 'goto'
 
     def _on_mode_result(self, result):
         if not self._flying_wanted():
             return
         if result == M.MAV_RESULT_ACCEPTED:
-            self._command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), on_result=self._on_arm_result,
-                               first=True)
+            self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1,), on_result=self._on_arm_result,
+                          first=True)
         else:
             self._retry_preflight(M.MAV_CMD_DO_SET_MODE, result)
 
@@ -715,8 +528,8 @@ class MavlinkVehicle:
             return
         if result == M.MAV_RESULT_ACCEPTED:
             # At once, from the ACK handler: an armed Copter idling on the ground disarms.
-            self._command_long(M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.config.altitude_m),
-                               on_result=self._on_takeoff_result, first=True)
+            self._command(M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, self.config.altitude_m),
+                          on_result=self._on_takeoff_result, first=True)
         else:
             self._retry_preflight(M.MAV_CMD_COMPONENT_ARM_DISARM, result)
 
@@ -730,7 +543,7 @@ class MavlinkVehicle:
         cfg = self.config
         if self._rel_alt >= cfg.takeoff_fraction * cfg.altitude_m:
             self._takeoff_done(now)
-        elif not self._armed and self._heartbeats_since_phase() >= 2:
+        elif self._disarmed():
             self._log.warning(f'{self.name}: disarmed during the takeoff; arming again')
             self._next_try = now + cfg.arm_retry_s
             self._enter('preflight', now)
@@ -739,19 +552,21 @@ class MavlinkVehicle:
                        f'{cfg.takeoff_timeout_s:g} s (at {self._rel_alt:.1f} m)')
 
     def _takeoff_done(self, now):
+        # Also where a retaken landing resumes: a new GUIDED session runs at the vehicle's
+        # default speed until told otherwise, and the next leg starts here.
         self._leg_start = self._odometer
         self._enter('hover', now)
         if self.config.speed_m_s is not None:
-            self._command_long(M.MAV_CMD_DO_CHANGE_SPEED, (1, self.config.speed_m_s, -1))
+            self._command(M.MAV_CMD_DO_CHANGE_SPEED, (1, self.config.speed_m_s, -1))
 
     def _fly(self, goal, now):
         cfg = self.config
-        if not self._armed and self._heartbeats_since_phase() >= 2:
-            self._fail(f'vehicle disarmed in flight (mode {self._mode})')
+        if self._disarmed():
+            self._fail(f'vehicle disarmed in flight (mode {self._mav.mode})')
             return
-        if self._mode != 'GUIDED' and self._heartbeats_since_phase() >= 2:
+        if self._mav.mode != 'GUIDED' and self._heartbeats_since_phase() >= 2:
             # A pilot or the vehicle's own failsafe took over: do not fight it.
-            self._fail(f'vehicle left GUIDED for {self._mode}')
+            self._fail(f'vehicle left GUIDED for {self._mav.mode}')
             return
         if self._arrival is not None and self._arrival.goal == goal.id:
             return
@@ -760,7 +575,8 @@ class MavlinkVehicle:
             self._next_setpoint = now
         if now >= self._next_setpoint:
             self._next_setpoint = now + cfg.setpoint_period_s
-            self._send_setpoint(goal)
+            lat, lon, _ = enu_to_geodetic(self._origin, goal.east, goal.north, 0.0)
+            self._mav.send_position_target(lat, lon, cfg.altitude_m)
         dist = math.hypot(self._enu[0] - goal.east, self._enu[1] - goal.north)
         slow = cfg.arrival_speed_m_s is None or self._speed <= cfg.arrival_speed_m_s
         if dist <= cfg.arrival_radius_m and slow and \
@@ -770,11 +586,3 @@ class MavlinkVehicle:
             self._log.info(f'{self.name}: arrived at ({goal.east:.1f}, {goal.north:.1f}) '
                            f'{dist:.2f} m off, leg {self._arrival.leg_m:.1f} m')
             self._enter('arrived', now)
-
-    def _send_setpoint(self, goal):
-        lat, lon, _ = enu_to_geodetic(self._origin, goal.east, goal.north, 0.0)
-        self._send(self._conn.mav.set_position_target_global_int_send,
-                   int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF, self._sysid,
-                   self._compid, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY,
-                   round(lat * 1e7), round(lon * 1e7), self.config.altitude_m,
-                   0, 0, 0, 0, 0, 0, 0, 0)

@@ -1,9 +1,11 @@
 """MavlinkVehicle against ArduPilot Copter SITL, and a scripted MAVLink peer for the cases
-SITL will not produce on demand (a refused command, a missing ACK, a vehicle that never arms).
+SITL will not produce on demand (a refused command, a missing ACK, a vehicle that never arms,
+an ACK that comes late, a link cut at a chosen moment).
 
 The SITL tests skip, with the reason, when no SITL binary is configured (tests/sitl.py).
 Everything listens and connects on 127.0.0.1 only.
 """
+import hashlib
 import math
 import socket
 import threading
@@ -14,35 +16,27 @@ import sitl
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from smog_common.grid import Grid
 from smog_drone_sim.geo import enu_to_geodetic, ned_to_enu
-from smog_drone_sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig
+from smog_drone_sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig, signing_key_bytes
 
 M = mav2
 RES = 50.0
 KEY = bytes(range(1, 33))
-
-
-class MapGrid:
-    """The project's grid convention, duck-typed (the real Grid is moving packages)."""
-
-    def __init__(self, width=10, height=10, resolution=RES):
-        self.width, self.height, self.resolution = width, height, resolution
-
-    def centre(self, cell):
-        row, col = divmod(cell, self.width)
-        return ((col + 0.5) * self.resolution, (row + 0.5) * self.resolution)
-
-    def cell_of(self, x, y):
-        col, row = int(x // self.resolution), int(y // self.resolution)
-        assert 0 <= col < self.width and 0 <= row < self.height, (x, y)
-        return row * self.width + col
-
-
-GRID = MapGrid()
+GRID = Grid(resolution=RES)
+COPTER_LAND = 9
 
 
 def arrived(goal):
     return lambda s: (s.arrival is not None and s.arrival.goal == goal) or s.phase == 'failed'
+
+
+def recording(seen, predicate):
+    """predicate, also appending each (phase, armed) it is shown to seen."""
+    def check(s):
+        seen.append((s.phase, s.armed))
+        return predicate(s)
+    return check
 
 
 def assert_arrived_at(state, goal, cell, radius):
@@ -59,17 +53,27 @@ def assert_arrived_at(state, goal, cell, radius):
 class FakeCopter:
     """An ArduPilot-looking MAVLink 2 peer on a loopback TCP port.
 
-    Sends HEARTBEAT and GLOBAL_POSITION_INT every 50 ms, answers HOME_POSITION requests,
-    switches mode on DO_SET_MODE, and answers each COMMAND_LONG with rule(msg): a MAV_RESULT,
-    or None for no COMMAND_ACK at all. A refused arming comes with its STATUSTEXT reason.
+    Sends HEARTBEAT and GLOBAL_POSITION_INT every 50 ms or sooner, answers HOME_POSITION
+    requests, and answers each COMMAND_LONG with rule(msg): a MAV_RESULT, or None for no
+    COMMAND_ACK at all; `ack_delay_s` {command: s} holds an ACK back (heartbeats go on). A
+    refused arming comes with its STATUSTEXT reason. Accepted commands act, crudely: mode
+    changes, arming, NAV_TAKEOFF is at the altitude at once, NAV_LAND (LAND mode) descends
+    at `descent_m_s` and disarms on the ground, and a GUIDED position target is reached at
+    once. While `silent` is set it neither sends nor hears anything (a cut link).
     """
 
     HOME = (-35.363261, 149.165230, 584.0)
 
-    def __init__(self, rule, prearm_text='PreArm: Hardware safety switch'):
+    def __init__(self, rule, prearm_text='PreArm: Hardware safety switch', ack_delay_s=None,
+                 descent_m_s=4.0):
         self.rule, self.prearm_text = rule, prearm_text
+        self.ack_delay_s, self.descent_m_s = ack_delay_s or {}, descent_m_s
         self.commands = []  # (command, confirmation) of every COMMAND_LONG received
-        self.mode = 0
+        self.mode, self.armed, self.disarms = 0, False, 0
+        self.lat, self.lon = round(self.HOME[0] * 1e7), round(self.HOME[1] * 1e7)
+        self.rel_alt = 0.0
+        self.silent = threading.Event()
+        self._due = []  # (time, COMMAND_LONG, result) of ACKs held back
         self.server = socket.create_server(('127.0.0.1', 0))
         self.server.settimeout(0.1)
         self.url = f'tcp:127.0.0.1:{self.server.getsockname()[1]}'
@@ -99,39 +103,70 @@ class FakeCopter:
         out = conn.makefile('wb', buffering=0)
         mav = M.MAVLink(out, srcSystem=1, srcComponent=1)
         mav.robust_parsing = True
-        lat, lon, alt = (round(self.HOME[0] * 1e7), round(self.HOME[1] * 1e7),
-                         round(self.HOME[2] * 1e3))
+        last = time.monotonic()
         while not self._stop.is_set():
-            mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                               M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, self.mode,
-                               M.MAV_STATE_STANDBY)
-            mav.global_position_int_send(0, lat, lon, alt, 0, 0, 0, 0, 0)
+            now = time.monotonic()
+            if self.mode == COPTER_LAND and self.armed:
+                self.rel_alt = max(0.0, self.rel_alt - self.descent_m_s * (now - last))
+                if self.rel_alt == 0.0:
+                    self.armed, self.disarms = False, self.disarms + 1
+            last = now
             try:
-                data = conn.recv(4096)
+                data = self._exchange(conn, mav, now)
             except TimeoutError:
                 continue
-            except OSError:
+            except OSError:  # the bridge hung up
                 return
             if not data:
                 return
             for msg in mav.parse_buffer(data) or []:
-                if msg.get_type() == 'COMMAND_LONG':
-                    self._answer(mav, msg, lat, lon, alt)
+                if not self.silent.is_set():
+                    self._hear(mav, msg, now)
 
-    def _answer(self, mav, msg, lat, lon, alt):
+    def _exchange(self, conn, mav, now) -> bytes:
+        for item in [d for d in self._due if d[0] <= now]:
+            self._due.remove(item)
+            self._ack(mav, *item[1:])
+        if not self.silent.is_set():
+            flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | \
+                (M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, flags,
+                               self.mode, M.MAV_STATE_STANDBY)
+            mav.global_position_int_send(0, self.lat, self.lon,
+                                         round((self.HOME[2] + self.rel_alt) * 1e3),
+                                         round(self.rel_alt * 1e3), 0, 0, 0, 0)
+        return conn.recv(4096)
+
+    def _hear(self, mav, msg, now):
+        kind = msg.get_type()
+        if kind == 'SET_POSITION_TARGET_GLOBAL_INT' and self.mode == 4 and self.armed:
+            self.lat, self.lon, self.rel_alt = msg.lat_int, msg.lon_int, msg.alt
+        if kind != 'COMMAND_LONG':
+            return
         self.commands.append((msg.command, msg.confirmation))
         result = self.rule(msg)
-        if result is None:
-            return
+        if result is not None:
+            self._due.append((now + self.ack_delay_s.get(msg.command, 0.0), msg, result))
+
+    def _ack(self, mav, msg, result):
         if msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM and result != M.MAV_RESULT_ACCEPTED:
             mav.statustext_send(M.MAV_SEVERITY_CRITICAL, self.prearm_text.encode())
         mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
                              msg.get_srcComponent())
-        if msg.command == M.MAV_CMD_DO_SET_MODE and result == M.MAV_RESULT_ACCEPTED:
+        if result != M.MAV_RESULT_ACCEPTED:
+            return
+        if msg.command == M.MAV_CMD_DO_SET_MODE:
             self.mode = int(msg.param2)
-        if msg.command == M.MAV_CMD_REQUEST_MESSAGE and \
+        elif msg.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = msg.param1 == 1
+        elif msg.command == M.MAV_CMD_NAV_TAKEOFF and self.armed:
+            self.rel_alt = msg.param7
+        elif msg.command == M.MAV_CMD_NAV_LAND:
+            self.mode = COPTER_LAND
+        elif msg.command == M.MAV_CMD_REQUEST_MESSAGE and \
                 int(msg.param1) == M.MAVLINK_MSG_ID_HOME_POSITION:
-            mav.home_position_send(lat, lon, alt, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            mav.home_position_send(round(self.HOME[0] * 1e7), round(self.HOME[1] * 1e7),
+                                   round(self.HOME[2] * 1e3), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
 
 
 @pytest.fixture
@@ -147,7 +182,14 @@ def fake():
 
 
 def fast(url, **kw):
-    return VehicleConfig(url=url, command_timeout_s=0.3, command_retries=2, **kw)
+    return VehicleConfig(url=url, **{'command_timeout_s': 0.3, 'command_retries': 2, **kw})
+
+
+def fly_to(v, cell, timeout_s=5.0):
+    g = v.goto(*GRID.centre(cell))
+    s = v.wait_for(arrived(g), timeout_s)
+    assert_arrived_at(s, g, cell, v.config.arrival_radius_m)
+    return s
 
 
 def test_refused_command_is_an_error_naming_the_result(fake):
@@ -199,8 +241,78 @@ def test_link_never_seen_and_bad_config():
     assert math.isnan(s.battery_voltage) and all(math.isnan(c) for c in s.position)
     with pytest.raises(ValueError, match='link_policy'):
         VehicleConfig(link_policy='hover')
-    with pytest.raises(ValueError, match='32 bytes'):
-        MavlinkVehicle(VehicleConfig(signing_key=b'short'))
+
+
+def test_signing_keys():
+    assert signing_key_bytes(KEY) == KEY
+    assert signing_key_bytes(bytearray(KEY)) == KEY
+    assert signing_key_bytes(KEY.hex()) == KEY
+    assert signing_key_bytes(KEY.hex().upper()) == KEY
+    # Anything but exactly 64 hex digits is a passphrase.
+    for phrase in ('not the key', KEY.hex()[:63], KEY.hex() + '0', 'g' * 64, ' ' + KEY.hex()[1:],
+                   'clé secrète'):
+        assert signing_key_bytes(phrase) == hashlib.sha256(phrase.encode('utf-8')).digest()
+    for bad, got in ((b'short', '5 bytes'), (KEY + b'!', '33 bytes'), (32, 'int'),
+                     (None, 'NoneType')):
+        with pytest.raises(ValueError, match=f'32 bytes, 64 hex digits or a passphrase.*got {got}'):
+            signing_key_bytes(bad)
+    with pytest.raises(ValueError, match='got 5 bytes'):  # at once, not on the I/O thread
+        VehicleConfig(signing_key=b'short')
+
+
+@pytest.mark.parametrize('land_result', [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED],
+                         ids=['accepted', 'denied'])
+def test_goto_before_the_land_ack_takes_control_back(fake, land_result):
+    """The NAV_LAND ACK comes after a goto replaced the land: ignored, accepted or not; the
+    vehicle, still high, is put back in GUIDED and flies on."""
+    peer = fake(lambda m: land_result if m.command == M.MAV_CMD_NAV_LAND
+                else M.MAV_RESULT_ACCEPTED, ack_delay_s={M.MAV_CMD_NAV_LAND: 0.5})
+    with MavlinkVehicle(fast(peer.url, command_timeout_s=1.0)) as v:
+        fly_to(v, 1)
+        v.land()
+        v.wait_for(lambda s: s.phase == 'landing', 2)
+        deadline = time.monotonic() + 2
+        while peer.count(M.MAV_CMD_NAV_LAND) == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        g2 = v.goto(*GRID.centre(2))
+        s = v.wait_for(arrived(g2), 5)
+    assert_arrived_at(s, g2, 2, v.config.arrival_radius_m)
+    assert peer.count(M.MAV_CMD_NAV_LAND) == 1 and peer.disarms == 0
+    # GUIDED once before the takeoff, once more after the NAV_LAND's answer; one takeoff.
+    assert peer.count(M.MAV_CMD_DO_SET_MODE) == 2 and peer.count(M.MAV_CMD_NAV_TAKEOFF) == 1
+
+
+def test_goto_low_in_a_landing_lands_then_takes_off(fake):
+    peer = fake(lambda m: M.MAV_RESULT_ACCEPTED)
+    with MavlinkVehicle(fast(peer.url)) as v:
+        fly_to(v, 1)
+        v.land()
+        v.wait_for(lambda s: s.phase == 'landing' and s.altitude_m < 4.0, 5)
+        seen = []
+        g2 = v.goto(*GRID.centre(2))
+        s = v.wait_for(recording(seen, arrived(g2)), 10)
+    assert_arrived_at(s, g2, 2, v.config.arrival_radius_m)
+    assert peer.disarms == 1 and peer.count(M.MAV_CMD_NAV_TAKEOFF) == 2
+    phases = [p for p, _ in seen]
+    assert phases[0] == 'landing' and ('preflight', False) in seen and 'takeoff' in phases
+
+
+@pytest.mark.parametrize('policy', ['resume', 'land'])
+def test_every_link_return_is_counted(fake, policy):
+    peer = fake(lambda m: M.MAV_RESULT_ACCEPTED)
+    with MavlinkVehicle(fast(peer.url, heartbeat_timeout_s=0.3, link_policy=policy)) as v:
+        g1 = fly_to(v, 1).goal
+        for n in (1, 2):
+            peer.silent.set()
+            lost = v.wait_for(lambda s: s.link == 'lost', 2)
+            peer.silent.clear()
+            back = v.wait_for(lambda s: s.link == 'ok', 2)
+            assert (lost.recoveries, back.recoveries, back.link_losses) == (n - 1, n, n)
+            assert back.recovery == policy
+        want = 'landed' if policy == 'land' else 'arrived'
+        s = v.wait_for(lambda s: s.phase in (want, 'failed'), 5)
+    assert s.phase == want and s.recoveries == 2 and s.error == ''
+    assert (s.goal == g1) == (policy == 'resume')
 
 
 # ---- ArduPilot SITL ---------------------------------------------------------------------
@@ -262,7 +374,7 @@ def _fly_then_cut(sim, v, hold_s):
     finally:
         sim.resume()
     assert lost.seconds_since_heartbeat >= v.config.heartbeat_timeout_s
-    assert lost.link_losses == 1 and lost.recovery == ''
+    assert lost.link_losses == 1 and lost.recoveries == 0 and lost.recovery == ''
     return g2, lost
 
 
@@ -272,7 +384,7 @@ def test_link_cut_then_resume(sitls):
     with MavlinkVehicle(cfg) as v:
         g2, lost = _fly_then_cut(sim, v, 2.0)
         s = v.wait_for(lambda s: s.link == 'ok', 5)
-        assert s.recovery == 'resume' and s.link_losses == 1
+        assert (s.recovery, s.recoveries, s.link_losses) == ('resume', 1, 1)
         s = v.wait_for(arrived(g2), 20)
     assert_arrived_at(s, g2, 2, cfg.arrival_radius_m)
 
@@ -283,13 +395,37 @@ def test_link_cut_then_land(sitls):
     with MavlinkVehicle(cfg) as v:
         g2, lost = _fly_then_cut(sim, v, 2.0)
         s = v.wait_for(lambda s: s.link == 'ok', 5)
-        assert s.recovery == 'land' and s.goal > g2  # the policy's own land goal
+        assert (s.recovery, s.recoveries) == ('land', 1) and s.goal > g2  # the policy's land goal
         s = v.wait_for(lambda s: s.phase in ('landed', 'failed'), 30)
     assert s.phase == 'landed' and not s.armed
     assert s.arrival.goal != g2
     # Down short of cell 2's centre, near where the link came back (it brakes, descends).
     assert GRID.cell_of(*s.position[:2]) in (1, 2)
     assert s.position[0] < GRID.centre(2)[0] - cfg.arrival_radius_m
+
+
+def test_goto_while_landing(sitls):
+    """High in a landing, a goto puts the vehicle back in GUIDED and flies on; near the
+    ground the landing ends and the vehicle takes off again."""
+    (sim,) = sitls()
+    cfg = VehicleConfig(url=sim.url(), heartbeat_timeout_s=1.0)
+    with MavlinkVehicle(cfg) as v:
+        g1 = v.goto(*GRID.centre(1))
+        assert_arrived_at(v.wait_for(arrived(g1), 40), g1, 1, cfg.arrival_radius_m)
+        v.land()
+        v.wait_for(lambda s: s.phase == 'landing' and s.altitude_m < cfg.altitude_m - 1.0, 10)
+        seen = []
+        g2 = v.goto(*GRID.centre(2))
+        s = v.wait_for(recording(seen, arrived(g2)), 30)
+        assert_arrived_at(s, g2, 2, cfg.arrival_radius_m)
+        assert all(armed for _, armed in seen) and 'preflight' not in {p for p, _ in seen}
+        v.land()
+        v.wait_for(lambda s: s.phase == 'landing' and s.altitude_m < 0.3 * cfg.altitude_m, 30)
+        seen = []
+        g3 = v.goto(*GRID.centre(1))
+        s = v.wait_for(recording(seen, arrived(g3)), 40)
+    assert_arrived_at(s, g3, 1, cfg.arrival_radius_m)
+    assert not all(armed for _, armed in seen) and 'takeoff' in {p for p, _ in seen}
 
 
 def _probe(sim, serial, key, command, params, reply='COMMAND_ACK'):
@@ -331,8 +467,9 @@ def test_signing_on_serial1(sitls):
         with MavlinkVehicle(VehicleConfig(url=sim.url(2), signing_key='not the key')) as wrong:
             time.sleep(1.0)
             assert wrong.state.link == 'never'
-        # The rightly keyed bridge on SERIAL1 has its commands accepted, and flies.
-        with MavlinkVehicle(VehicleConfig(url=sim.url(1), signing_key=KEY)) as v:
+        # The rightly keyed bridge on SERIAL1 (the key as 64 hex digits, the way the node's
+        # parameter gives it) has its commands accepted, and flies.
+        with MavlinkVehicle(VehicleConfig(url=sim.url(1), signing_key=KEY.hex())) as v:
             g = v.goto(*GRID.centre(0))
             s = v.wait_for(arrived(g), 40)
         assert_arrived_at(s, g, 0, VehicleConfig.arrival_radius_m)
