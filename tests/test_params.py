@@ -92,9 +92,11 @@ def test_declared_on_a_real_node_with_descriptions():
 
     from smog_common.params import declare
     from smog_drone_sim.params import BridgeParams
-    rclpy.init(args=['--ros-args', '-p', 'altitude_m:=15', '-p', 'speed_m_s:=7'])
+    context = rclpy.Context()  # its own: other tests of this process share the default one
+    rclpy.init(args=['--ros-args', '-p', 'altitude_m:=15', '-p', 'speed_m_s:=7'],
+               context=context)
     try:
-        node = rclpy.create_node('params_probe')
+        node = rclpy.create_node('params_probe', context=context)
         p = declare(node, BridgeParams)
         assert (p.altitude_m, p.speed_m_s) == (15.0, 7.0)
         d = node.describe_parameter('altitude_m')
@@ -102,4 +104,4 @@ def test_declared_on_a_real_node_with_descriptions():
         assert node.get_parameter('connection').type_ == Parameter.Type.STRING
         node.destroy_node()
     finally:
-        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)

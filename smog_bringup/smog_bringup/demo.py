@@ -176,15 +176,35 @@ class MissionRecorder:
         # Ctrl-C the runner must be stopped and the recording closed, not the context shut
         # under the spinner.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        self.topics = [t for t, _, _ in mission_topics(n_drones)]
+        every = mission_topics(n_drones)
+        self.topics = [t for t, _, _ in every]
         self.progress = Progress()
-        self.node = Recorder(path, mission_topics(n_drones),
+        # The global state last: episode 0 starts when it has its `viewers` subscriber, and
+        # an episode at full speed lasts a tenth of a second, so every other topic must have
+        # met its publishers by then.
+        (self.gate,) = [t for t in every if t[0] == topics.GLOBAL_STATE]
+        self.node = Recorder(path, [t for t in every if t is not self.gate],
                              node_name=f'smog_demo_recorder_{os.getpid()}',
                              on_message=self.progress)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self.spinner.start()
+
+    def open_gate(self, timeout_s: float = 60.0):
+        """Subscribe the global state once every other topic has a publisher (or after
+        timeout_s, with a warning): on a thread, while the mission starts."""
+        def wait():
+            waiting = [t for t in self.topics if t != self.gate[0]]
+            deadline = time.monotonic() + timeout_s
+            while waiting and time.monotonic() < deadline:
+                waiting = [t for t in waiting if not self.node.count_publishers(t)]
+                time.sleep(0.05)
+            if waiting:
+                print(f'{PREFIX} warning: recording without publishers on {waiting}',
+                      file=sys.stderr, flush=True)
+            self.node.record(*self.gate)
+        threading.Thread(target=wait, daemon=True).start()
 
     def drain(self, episodes: int, timeout: float = 10.0):
         # The recorder may still be draining its queues when the nodes are gone.
@@ -230,6 +250,7 @@ def fly(args, recording_path: str) -> dict:
     try:
         runner = MissionRunner(launch_arguments(args),
                                stream=None if args.quiet else sys.stdout)
+        recorder.open_gate()
         rc = supervise(runner, args, recorder.progress)
         wall = time.monotonic() - runner.started
         recorder.drain(args.episodes)

@@ -362,12 +362,17 @@ class Recorder(Node):
         self.recording = output if isinstance(output, McapRecorder) else \
             McapRecorder(output, compression=compression)
         self.on_message = on_message
+        self.depth = depth
         self._types = {}
         for topic, msg_type, qos in topics:
-            cls = message_class(msg_type)
-            self._types[topic] = cls
-            self.create_subscription(cls, topic, functools.partial(self._on, topic),
-                                     record_qos(qos, depth), raw=True)
+            self.record(topic, msg_type, qos)
+
+    def record(self, topic: str, msg_type, qos):
+        """Record one more topic (type and publisher QoS as in `topics`)."""
+        cls = message_class(msg_type)
+        self._types[topic] = cls
+        self.create_subscription(cls, topic, functools.partial(self._on, topic),
+                                 record_qos(qos, self.depth), raw=True)
 
     def _offered(self, topic):
         try:
