@@ -39,7 +39,7 @@ import yaml
 from smog_common import topics
 from smog_planner.policies import POLICY_NAMES
 
-from . import launch_main, launcher, report
+from . import launch_main, launcher, plots, report
 from .runner import MissionRunner, RunnerTimeout, isolate_ros_graph
 
 PREFIX = 'smog demo:'
@@ -297,7 +297,7 @@ def write_report(args, files: dict, params: dict, facts: dict) -> dict:
     summary['files'] = {k: os.path.basename(v) for k, v in files.items()}
     with open(files['summary'], 'w') as f:
         json.dump(summary, f, indent=1)
-    report.draw(files['maps'], files['convergence'], recording, scenario.truth, summary)
+    plots.draw(files['maps'], files['convergence'], recording, scenario.truth, summary)
     return summary
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Point
 
-from smog_bringup import report
+from smog_bringup import plots, report
 from smog_common.grid import Grid
 from smog_msgs.msg import (
     DroneStatus,
@@ -151,7 +151,7 @@ def test_bad_recorded_traffic_is_left_out_and_listed(tmp_path):
                 '/smog/rewards (episode 0, step 1): drone_ids and rewards differ',
                 '/smog/background: its data is not width x height values'):
         assert why in reasons
-    report.draw(tmp_path / 'maps.png', tmp_path / 'convergence.png', recording, TRUTH,
+    plots.draw(tmp_path / 'maps.png', tmp_path / 'convergence.png', recording, TRUTH,
                 summary)
 
 
@@ -160,7 +160,7 @@ def test_pictures_are_written(tmp_path):
         mission = {**MISSION, 'episodes': episodes}
         recording, summary = _summary(_mission(0) + _mission(1)[1:], mission)
         maps, convergence = tmp_path / f'maps{episodes}.png', tmp_path / f'conv{episodes}.png'
-        report.draw(maps, convergence, recording, TRUTH, summary)
+        plots.draw(maps, convergence, recording, TRUTH, summary)
         for path in (maps, convergence):
             image = matplotlib.image.imread(path)
             assert image.shape[0] >= 600 and image.shape[1] >= 700, path
@@ -229,5 +229,5 @@ def test_flown_paths_come_from_the_status_positions_of_each_episode(tmp_path):
     report.check_complete(recording, 1, GRID)
     summary = report.summarize(recording, TRUTH, PARAMS, MISSION, FACTS)
     maps = tmp_path / 'maps.png'
-    report.draw(maps, tmp_path / 'convergence.png', recording, TRUTH, summary)
+    plots.draw(maps, tmp_path / 'convergence.png', recording, TRUTH, summary)
     assert matplotlib.image.imread(maps).shape[0] > 100
