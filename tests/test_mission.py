@@ -51,7 +51,7 @@ def checkpoint(tmp_path_factory):
     return str(path)
 
 
-@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy'])
+@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m', 'greedy'])
 def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     seed = 3
     extra = {'checkpoint': checkpoint} if mode == 'greedy' else {}

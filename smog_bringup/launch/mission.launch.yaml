@@ -20,7 +20,7 @@ launch:
 - arg:
     name: mode
     default: greedy_variance
-    description: 'Policy of every drone: greedy_variance, random, lawnmower, or greedy (C51, needs checkpoint)'
+    description: 'Policy of every drone: greedy_variance, greedy_variance_per_m (per metre flown), random, lawnmower, or greedy (C51, needs checkpoint)'
 - arg:
     name: checkpoint
     default: ''

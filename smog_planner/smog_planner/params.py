@@ -11,6 +11,7 @@ _M = MissionConfig()
 # Which node parameters each mode's policy takes.
 MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
                'greedy_variance': ('alpha', 'delta', 'v0'),
+               'greedy_variance_per_m': ('alpha', 'delta', 'v0'),
                'greedy': ('checkpoint', 'device', 'epsilon', 'seed')}
 
 
@@ -18,14 +19,14 @@ MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
 class PolicyParams:
     drone_id: str = param('', '"" = the last namespace component')
     mode: str = param('greedy_variance', 'greedy (C51 from checkpoint), random, lawnmower, '
-                      'greedy_variance')
+                      'greedy_variance, greedy_variance_per_m (variance reduction per metre)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
     epsilon: float = param(0.0, 'exploration of the greedy policy')
-    alpha: float = param(_M.alpha, "greedy_variance: the BLUE model the assimilator uses")
-    delta: float = param(_M.delta, 'greedy_variance: correlation decay, 1/m')
-    v0: float = param(_M.v0, 'greedy_variance: observation-error variance, ppm^2')
+    alpha: float = param(_M.alpha, "greedy_variance*: the BLUE model the assimilator uses")
+    delta: float = param(_M.delta, 'greedy_variance*: correlation decay, 1/m')
+    v0: float = param(_M.v0, 'greedy_variance*: observation-error variance, ppm^2')
     device: str = param('cpu', 'cpu or cuda')
 
     def policy_kwargs(self) -> dict:

@@ -31,10 +31,11 @@ from .observation import encode_observations, encode_state
 
 __all__ = [
     'TeamView', 'view_from_state', 'view_from_env', 'Policy', 'RandomNavigation', 'Lawnmower',
-    'GreedyVariance', 'LearnedPolicy', 'POLICY_NAMES', 'make_policy', 'run_episode',
+    'GreedyVariance', 'GreedyVariancePerMetre', 'LearnedPolicy', 'POLICY_NAMES', 'make_policy',
+    'run_episode',
 ]
 
-POLICY_NAMES = ('random', 'lawnmower', 'greedy_variance', 'greedy')
+POLICY_NAMES = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m', 'greedy')
 
 # Dense n x n posterior covariance: 10^4 cells is already ~0.8 GB per matrix.
 GREEDY_MAX_N = 10_000
@@ -151,6 +152,7 @@ class Policy:
     """Maps a TeamView to the team's joint action (N,) int64; see the module docstring."""
 
     name = 'policy'
+    needs_background = False  # plans with x_b (the policy node waits for /smog/background)
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
         raise NotImplementedError
@@ -319,6 +321,7 @@ class GreedyVariance(Policy):
     """
 
     name = 'greedy_variance'
+    needs_background = True
 
     def __init__(self, alpha: float, delta: float, v0: float = 0.0,
                  sigma_floor: float = BlueParams.sigma_floor):
@@ -375,12 +378,32 @@ class GreedyVariance(Policy):
         Pn, sigma, jit = self._posterior(view)
         s2, noise = sigma ** 2, self._noise(sigma, jit)
         for i in movers:
-            gain = self._reductions(Pn, s2, noise)
+            gain = self._score(view, i, self._reductions(Pn, s2, noise))
             c = int(np.argmax(np.where(view.action_mask[i, :n], gain, -np.inf)))
             out[i] = c
             col = Pn[:, c].copy()
             Pn -= np.outer(col, col) / (max(col[c], 0.0) + noise[c])
         return out
+
+    def _score(self, view: TeamView, drone: int, gain: np.ndarray) -> np.ndarray:
+        return gain
+
+
+class GreedyVariancePerMetre(GreedyVariance):
+    """Cost-aware greedy sensor placement: as GreedyVariance, but each drone picks the cell
+    with the largest variance reduction per metre of the flight there, gain / max(d, res),
+    where d is the distance from its cell and res the grid step (one move's least cost).
+
+    The budget is metres of flight (paper eq. 3), so information per metre is what a budget
+    buys; the classical greedy spends it on long hops. Same model, posterior updates and ties
+    as GreedyVariance.
+    """
+
+    name = 'greedy_variance_per_m'
+
+    def _score(self, view: TeamView, drone: int, gain: np.ndarray) -> np.ndarray:
+        d = view.grid.distances_from(int(view.cells[drone]))
+        return gain / np.maximum(d, view.grid.resolution)
 
 
 # -------------------------------------------------------------------------------- learned
@@ -418,7 +441,8 @@ class LearnedPolicy(Policy):
 def make_policy(name: str, **kwargs) -> Policy:
     """A policy by the name the ROS policy node's `mode` parameter uses.
 
-    'random' (seed), 'lawnmower' (seed), 'greedy_variance' (alpha, delta, v0, sigma_floor),
+    'random' (seed), 'lawnmower' (seed), 'greedy_variance' and 'greedy_variance_per_m' (alpha,
+    delta, v0, sigma_floor),
     'greedy' (checkpoint: path of a BatchedC51 checkpoint; device='cpu', epsilon, seed).
     """
     if name == 'random':
@@ -427,6 +451,8 @@ def make_policy(name: str, **kwargs) -> Policy:
         return Lawnmower(**kwargs)
     if name == 'greedy_variance':
         return GreedyVariance(**kwargs)
+    if name == 'greedy_variance_per_m':
+        return GreedyVariancePerMetre(**kwargs)
     if name == 'greedy':
         kw = dict(kwargs)
         path = kw.pop('checkpoint', None)

@@ -1,9 +1,10 @@
 """policy: one drone's planner on the slot protocol (thin node over policies.py).
 
-Subscribes /smog/global_state (and /smog/background for greedy_variance); answers each state
-(episode e, step t) in which its drone is active with <ns>/waypoint (e, t + 1). Every policy
-computes the team's joint action deterministically from the shared state and keeps its own
-entry, so independent nodes agree (e.g. random navigation never sends two drones to one cell).
+Subscribes /smog/global_state (and /smog/background for the greedy_variance policies);
+answers each state (episode e, step t) in which its drone is active with <ns>/waypoint
+(e, t + 1). Every policy computes the team's joint action deterministically from the shared
+state and keeps its own entry, so independent nodes agree (e.g. random navigation never
+sends two drones to one cell).
 """
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -53,7 +54,7 @@ class PolicyNode(Node):
         self.refusals.refuse(kind, 'global state', reason)
 
     def on_state(self, s: GlobalState):
-        if self.mode == 'greedy_variance' and self.x_b is None:
+        if self.policy.needs_background and self.x_b is None:
             self.waiting = s
             return
         self.waiting = None

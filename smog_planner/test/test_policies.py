@@ -11,6 +11,7 @@ from smog_planner.env import SmogParallelEnv
 from smog_planner.observation import obs_dim
 from smog_planner.policies import (
     GreedyVariance,
+    GreedyVariancePerMetre,
     Lawnmower,
     LearnedPolicy,
     RandomNavigation,
@@ -33,6 +34,8 @@ def _policy(name, env):
         return Lawnmower()
     if name == 'greedy_variance':
         return GreedyVariance(cfg.alpha, cfg.delta, cfg.v0)
+    if name == 'greedy_variance_per_m':
+        return GreedyVariancePerMetre(cfg.alpha, cfg.delta, cfg.v0)
     learner = BatchedC51(cfg.n_drones, obs_dim(env.grid.n, cfg.n_drones), env.grid.n + 1, seed=1)
     return LearnedPolicy(learner, epsilon=0.3, seed=2)
 
@@ -54,7 +57,8 @@ class _Checked:
 
 @pytest.mark.parametrize('budget', [1000.0, 2000.0])
 @pytest.mark.parametrize('n_drones', [1, 2, 3])
-@pytest.mark.parametrize('name', ['random', 'lawnmower', 'greedy_variance', 'learned'])
+@pytest.mark.parametrize('name', ['random', 'lawnmower', 'greedy_variance',
+                                  'greedy_variance_per_m', 'learned'])
 def test_only_legal_actions_and_episodes_finish(name, n_drones, budget):
     env = SmogParallelEnv(n_drones=n_drones, budgets=budget)
     for seed in (0, 1):
@@ -302,3 +306,31 @@ def test_run_episode_metrics():
     assert m['steps'] == env.step_count
     assert np.isfinite(m['team_return'])
     assert m == run_episode(env, RandomNavigation(1), seed=3)
+
+
+def test_greedy_per_metre_scores_gain_by_the_flight_it_costs():
+    env = SmogParallelEnv()
+    env.reset(seed=0)
+    cfg = env.config
+    plain, per_m = GreedyVariance(cfg.alpha, cfg.delta, cfg.v0), \
+        GreedyVariancePerMetre(cfg.alpha, cfg.delta, cfg.v0)
+    view = view_from_env(env)
+    gain = plain.variance_reductions(view)
+    # Drone 0 moves first: its pick is the argmax of gain / max(distance, 50 m) over legal cells.
+    d = env.grid.distances_from(int(view.cells[0]))
+    score = np.where(view.action_mask[0, :env.grid.n], gain / np.maximum(d, 50.0), -np.inf)
+    assert per_m.joint_actions(view)[0] == int(np.argmax(score))
+    assert d[per_m.joint_actions(view)[0]] <= d[plain.joint_actions(view)[0]]
+
+
+def test_greedy_per_metre_maps_better_than_greedy_on_the_default_mission():
+    env = SmogParallelEnv()
+    cfg = env.config
+    results = {cls.__name__: [run_episode(env, cls(cfg.alpha, cfg.delta, cfg.v0), s)
+                              for s in range(3)]
+               for cls in (GreedyVariance, GreedyVariancePerMetre)}
+    mae = {k: np.mean([r['mae_analysis'] for r in v]) for k, v in results.items()}
+    steps = {k: np.mean([r['steps'] for r in v]) for k, v in results.items()}
+    # Shorter hops buy more readings from the same 2000 m, and a better map.
+    assert steps['GreedyVariancePerMetre'] > steps['GreedyVariance']
+    assert mae['GreedyVariancePerMetre'] < mae['GreedyVariance'], mae
