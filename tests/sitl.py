@@ -22,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from smog_drone_sim.sitl import DEFAULT_ORIGIN
 from smog_drone_sim.sitl import command as sitl_command
 from smog_drone_sim.sitl import find_binary as product_find_binary
 
@@ -30,7 +31,7 @@ __all__ = ['CMAC', 'Sitl', 'find_binary', 'free_instances', 'require_binary']
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_BINARY = REPO_ROOT.parent / 'shared' / 'sitl' / 'arducopter'
 # ArduPilot's default SITL home (Canberra Model Aircraft Club): lat, lon, alt AMSL, yaw.
-CMAC = (-35.363261, 149.165230, 584.0, 0.0)
+CMAC = (*DEFAULT_ORIGIN, 0.0)
 
 
 def find_binary() -> tuple[Path | None, str]:

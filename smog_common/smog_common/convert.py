@@ -9,7 +9,7 @@ import array
 import numpy as np
 from geometry_msgs.msg import Point
 
-from smog_msgs.msg import PollutionMap
+from smog_msgs.msg import Observation, PollutionMap
 
 from .grid import Grid
 
@@ -51,6 +51,16 @@ def points(xy, z=0.0) -> list:
 
 def xy(pts) -> np.ndarray:
     return np.array([[p.x, p.y] for p in pts], dtype=np.float64).reshape(-1, 2)
+
+
+def observation_msg(drone_id: str, r, z: float, stamp, frame_id=FRAME_ID) -> Observation:
+    """The Observation of a drone's reading r (episode, step, cell, x, y, ppm,
+    budget_remaining, landed: e.g. smog_drone_sim.simdrone.Reading) sensed at height z."""
+    m = Observation(drone_id=drone_id, episode=r.episode, step=r.step, cell=r.cell, ppm=r.ppm,
+                    budget_remaining=r.budget_remaining, landed=r.landed)
+    m.header.stamp, m.header.frame_id = stamp, frame_id
+    m.position.x, m.position.y, m.position.z = float(r.x), float(r.y), float(z)
+    return m
 
 
 def drone_id_from_namespace(namespace: str, given: str = '') -> str:

@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
 from smog_common import qos, topics
-from smog_common.convert import drone_id_from_namespace
+from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.spin import run
@@ -83,12 +83,8 @@ class DroneNode(Node):
         self.publish_reading(reading)
 
     def publish_reading(self, r: Reading):
-        m = Observation(drone_id=self.drone_id, episode=r.episode, step=r.step, cell=r.cell,
-                        ppm=r.ppm, budget_remaining=r.budget_remaining, landed=r.landed)
-        m.header.stamp = self.get_clock().now().to_msg()
-        m.header.frame_id = 'map'
-        m.position.x, m.position.y, m.position.z = r.x, r.y, self.altitude
-        self.obs_pub.publish(m)
+        self.obs_pub.publish(observation_msg(self.drone_id, r, self.altitude,
+                                             self.get_clock().now().to_msg()))
 
     def publish_status(self):
         now = self.get_clock().now()

@@ -12,7 +12,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
 from smog_common import qos, topics
-from smog_common.convert import drone_id_from_namespace
+from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.spin import run
@@ -86,7 +86,8 @@ class MavlinkBridgeNode(Node):
             self.get_logger().warn(f'step {order.step}: not a legal move: landing')
         if order.land:
             self.vehicle.land()
-            self.publish(self.core.landed_reading(order, self.vehicle.state.position))
+            position = self.vehicle.state.position
+            self.publish(self.core.landed_reading(order, position), position)
             return
         self.refusals.count('flown')
         self.goal = self.vehicle.goto_cell(self.core.grid, order.cell)
@@ -107,25 +108,23 @@ class MavlinkBridgeNode(Node):
             if s.recovery == 'land':
                 order = self.core.force_land()
                 if order is not None:
-                    self.publish(self.core.landed_reading(order, s.position))
+                    self.publish(self.core.landed_reading(order, s.position), s.position)
         if s.error and s.error != self.failure:
             self.get_logger().error(f'vehicle: {s.error}')
         self.failure = s.error
         pending = self.core.pending
         if pending is not None and s.arrival is not None and s.arrival.goal == self.goal:
             try:
-                self.publish(self.core.arrived(s.arrival.position, s.arrival.leg_m))
+                self.publish(self.core.arrived(s.arrival.position, s.arrival.leg_m),
+                             s.arrival.position)
             except ValueError as e:  # reported off the map: no reading is better than a wrong one
                 self.core.pending = None
                 self.get_logger().error(f'step {pending.step}: {e}')
 
-    def publish(self, r: Reading):
-        m = Observation(drone_id=self.drone_id, episode=r.episode, step=r.step, cell=r.cell,
-                        ppm=r.ppm, budget_remaining=r.budget_remaining, landed=r.landed)
-        m.header.stamp, m.header.frame_id = self.get_clock().now().to_msg(), 'map'
-        m.position.x, m.position.y = r.x, r.y
-        m.position.z = float(self.vehicle.state.position[2])
-        self.obs_pub.publish(m)
+    def publish(self, r: Reading, position):
+        """r, sensed at the vehicle's reported `position` (its height is the reading's z)."""
+        self.obs_pub.publish(observation_msg(self.drone_id, r, position[2],
+                                             self.get_clock().now().to_msg()))
 
     def publish_status(self):
         s = self.vehicle.state

@@ -62,7 +62,7 @@ class FakeCopter:
     once. While `silent` is set it neither sends nor hears anything (a cut link).
     """
 
-    HOME = (-35.363261, 149.165230, 584.0)
+    HOME = sitl.CMAC[:3]
 
     def __init__(self, rule, prearm_text='PreArm: Hardware safety switch', ack_delay_s=None,
                  descent_m_s=4.0):
