@@ -62,11 +62,18 @@ class ViewsParams:
             raise ValueError(f'n_drones must be >= 1, got {self.n_drones}')
 
 
+def scale_max(values) -> float:
+    """The value that maps to 100: the largest finite value, 0 when none is positive."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    known = v[np.isfinite(v)]
+    return max(float(known.max()), 0.0) if known.size else 0.0
+
+
 def occupancy(values) -> tuple[np.ndarray, float]:
     """(int8 occupancy in the values' order, max) of map values: the scale above."""
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     known = np.isfinite(v)
-    vmax = max(float(v[known].max()), 0.0) if known.any() else 0.0
+    vmax = scale_max(v)
     out = np.full(v.shape, UNKNOWN, dtype=np.int8)
     frac = np.clip(v[known] / vmax, 0.0, 1.0) if vmax > 0 else np.zeros(int(known.sum()))
     out[known] = np.rint(SCALE * frac).astype(np.int8)
@@ -90,7 +97,7 @@ def grid_msg(pmap) -> OccupancyGrid:
 
 def legend_marker(name: str, pmap) -> Marker:
     """Map `name`'s scale as a text above the map's north edge, one line per LEGEND_SLOTS."""
-    _, vmax = occupancy(map_values(pmap))
+    vmax = scale_max(map_values(pmap))
     k = LEGEND_SLOTS.index(name)
     res = float(pmap.resolution)
     m = _marker('legend', k, Marker.TEXT_VIEW_FACING, pmap.header.stamp, (1.0, 1.0, 1.0, 1.0))

@@ -71,6 +71,7 @@ class ViewsNode(Node):
         self.scene = views.Scene(self.ids)
         self.refusals = Refusals(self.get_logger())
         self.maps = {}   # name -> the latest PollutionMap
+        self.legends = {}  # name -> (the map, its scale marker): made once per map, when watched
         self.grids = {name: View(self, OccupancyGrid, GRID_TOPIC.format(name), qos.LATEST,
                                  lambda name=name: self._grid(name)) for name in MAPS}
         self.markers = View(self, MarkerArray, MARKERS_TOPIC, MARKERS_QOS, self._markers)
@@ -89,8 +90,10 @@ class ViewsNode(Node):
         return views.grid_msg(self.maps[name]) if name in self.maps else None
 
     def _markers(self):
-        return views.markers_msg(self.scene, [views.legend_marker(name, m)
-                                              for name, m in self.maps.items()])
+        for name, m in self.maps.items():
+            if self.legends.get(name, (None,))[0] is not m:
+                self.legends[name] = (m, views.legend_marker(name, m))
+        return views.markers_msg(self.scene, [self.legends[name][1] for name in self.maps])
 
     def on_map(self, name, msg: PollutionMap):
         try:
