@@ -12,7 +12,9 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from smog_bringup.recorder import after_publishers
 from smog_bringup.runner import MissionRunner
+from smog_common.topics import GLOBAL_STATE
 from smog_msgs.msg import EpisodeStart, GlobalState, Observation, RewardSplit, Waypoint
 
 # Deep reliable queues: the observer must see every message, however busy the machine.
@@ -42,13 +44,22 @@ class Observer:
         self.node = rclpy.create_node(f'{name}_{os.getpid()}_{Observer.count}')
         self.lock = threading.Lock()
         self.log = defaultdict(list)
-        for topic, kind, profile in topics or mission_topics(n_drones):
-            self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m),
-                                          profile)
+        watched = topics or mission_topics(n_drones)
+        for topic, kind, profile in watched:
+            if topic != GLOBAL_STATE:
+                self._subscribe(topic, kind, profile)
+        # The global state last, once the rest have publishers: episode 0 waits for it.
+        gate = [t for t in watched if t[0] == GLOBAL_STATE]
+        if gate:
+            after_publishers(self.node, [t for t, _, _ in watched if t != GLOBAL_STATE],
+                             lambda: self._subscribe(*gate[0]), timeout_s=120)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
+
+    def _subscribe(self, topic, kind, profile):
+        self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), profile)
 
     def _add(self, topic, msg):
         with self.lock:
@@ -68,6 +79,7 @@ class Observer:
 
     def close(self):
         self.executor.shutdown()
+        self.thread.join(10)
         self.node.destroy_node()
 
 

@@ -180,6 +180,7 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
     from smog_common import qos
     from smog_msgs.msg import EpisodeStart, GlobalState, Observation, PollutionMap, Waypoint
     node = observer.node
+    pubs = {}
     mission = Mission(n_drones=N, mode='greedy_variance', time_scale=0.05, seed=2)
     try:
         observer.wait_for(lambda o: any(s.step >= 1 for s in o.get('/smog/global_state')), 60,
@@ -203,7 +204,6 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
                 analysis=PollutionMap(width=10, height=10, resolution=50.0, data=[1.0, 2.0]),
                 variance=PollutionMap(width=10, height=10, resolution=50.0))),
         ]
-        pubs = {}
         for topic, msg in bad:
             if topic not in pubs:
                 profile = qos.LATEST if topic.startswith('/smog/') else qos.EVENTS
@@ -217,6 +217,9 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
         observer.wait_for(_done, 10, 'the final global state')
     finally:
         mission.kill()
+        # Transient-local: left alive, they would replay the bad messages to later tests.
+        for pub in pubs.values():
+            node.destroy_publisher(pub)
     out = mission.output
     assert 'Traceback' not in out and 'marked lost' not in out, out[-4000:]
     for who in ('assimilator', 'drone_0.drone', 'drone_1.drone', 'drone_2.drone',

@@ -81,7 +81,8 @@ def _tracks(observer):
     for i in range(N):
         by_step = {}
         for o in observer.get(f'/drone_{i}/observation'):
-            by_step.setdefault(o.step, _xyz(o.position))
+            if o.drone_id == f'drone_{i}':  # what the views node draws (it refuses the rest)
+                by_step.setdefault(o.step, _xyz(o.position))
         out[i] = [by_step[s] for s in sorted(by_step)]
     return out
 

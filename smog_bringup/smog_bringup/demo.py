@@ -179,9 +179,7 @@ class MissionRecorder:
         every = mission_topics(n_drones)
         self.topics = [t for t, _, _ in every]
         self.progress = Progress()
-        # The global state last: episode 0 starts when it has its `viewers` subscriber, and
-        # an episode at full speed lasts a tenth of a second, so every other topic must have
-        # met its publishers by then.
+        # The global state last (see recorder.after_publishers).
         (self.gate,) = [t for t in every if t[0] == topics.GLOBAL_STATE]
         self.node = Recorder(path, [t for t in every if t is not self.gate],
                              node_name=f'smog_demo_recorder_{os.getpid()}',
@@ -193,18 +191,15 @@ class MissionRecorder:
 
     def open_gate(self, timeout_s: float = 60.0):
         """Subscribe the global state once every other topic has a publisher (or after
-        timeout_s, with a warning): on a thread, while the mission starts."""
-        def wait():
-            waiting = [t for t in self.topics if t != self.gate[0]]
-            deadline = time.monotonic() + timeout_s
-            while waiting and time.monotonic() < deadline:
-                waiting = [t for t in waiting if not self.node.count_publishers(t)]
-                time.sleep(0.05)
-            if waiting:
-                print(f'{PREFIX} warning: recording without publishers on {waiting}',
-                      file=sys.stderr, flush=True)
-            self.node.record(*self.gate)
-        threading.Thread(target=wait, daemon=True).start()
+        timeout_s, with a warning), on a thread, while the mission starts."""
+        from .recorder import after_publishers
+
+        def warn(missing):
+            print(f'{PREFIX} warning: recording without publishers on {missing}',
+                  file=sys.stderr, flush=True)
+        after_publishers(self.node, [t for t in self.topics if t != self.gate[0]],
+                         lambda: self.node.record(*self.gate), timeout_s=timeout_s,
+                         on_timeout=warn)
 
     def drain(self, episodes: int, timeout: float = 10.0):
         # The recorder may still be draining its queues when the nodes are gone.

@@ -29,6 +29,7 @@ import os
 import re
 import struct
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Optional, Union
 
@@ -344,6 +345,31 @@ def mission_topics(n_drones: int) -> list[tuple]:
                    (f'{ns}/{topics.OBSERVATION}', Observation, qos.EVENTS),
                    (f'{ns}/{topics.DRONE_STATUS}', DroneStatus, qos.STATUS)]
     return found
+
+
+def after_publishers(node, topics: Iterable[str], then: Callable[[], None], *,
+                     timeout_s: float = 60.0, settle_s: float = 0.2,
+                     on_timeout: Optional[Callable[[list], None]] = None) -> threading.Thread:
+    """Call then() on a thread once every topic has a publisher seen by node (or after
+    timeout_s, calling on_timeout(missing) first).
+
+    The mission's first episode starts when the global state has its `viewers` subscribers,
+    and at full speed lasts a tenth of a second: a watcher subscribes the global state last,
+    through this, so that its other subscriptions have met their publishers. settle_s more
+    lets the publishers' side of discovery catch up with ours."""
+    def wait():
+        waiting = list(topics)
+        deadline = time.monotonic() + timeout_s
+        while waiting and time.monotonic() < deadline:
+            waiting = [t for t in waiting if not node.count_publishers(t)]
+            time.sleep(0.05)
+        if waiting and on_timeout is not None:
+            on_timeout(waiting)
+        time.sleep(settle_s)
+        then()
+    thread = threading.Thread(target=wait, daemon=True)
+    thread.start()
+    return thread
 
 
 class Recorder(Node):
