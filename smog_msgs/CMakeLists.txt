@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RewardSplit.msg"
   "msg/EpisodeStart.msg"
   "msg/DroneStatus.msg"
+  "msg/LearnerStatus.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

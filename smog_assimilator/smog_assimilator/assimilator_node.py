@@ -2,9 +2,13 @@
 
 Publishes /smog/episode_start, /smog/global_state, /smog/rewards, the analysis, variance and
 background maps and /diagnostics; subscribes /<drone>/observation and /<drone>/status.
-Exits 0 after `episodes` episodes (0 = run until stopped).
+Exits 0 when the schedule (schedule.py: `episodes`, `steps`, evaluation blocks of online
+training every `eval_every` steps) is done; with `run_dir`, writes the learning curve there.
 """
+import dataclasses
 import json
+import os
+import time
 
 import numpy as np
 import rclpy
@@ -12,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
 from smog_common import qos, topics
+from smog_common.atomic import write_atomic
 from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import drone_ids, fields_provider
@@ -28,7 +33,9 @@ from smog_msgs.msg import (
 
 from .assimilation import Assimilation, AssimilationConfig
 from .coordinator import Coordinator, ObservationIn
+from .curve import write_curve
 from .params import AssimilatorParams
+from .schedule import Schedule
 
 
 class AssimilatorNode(Node):
@@ -41,7 +48,8 @@ class AssimilatorNode(Node):
         fields = fields_provider(p.fields)(self.config, p.scenario, p.background)
         self.grid, x_b = fields.grid, fields.x_b
         assimilation_config = AssimilationConfig.from_mission(self.config)
-        truth = fields.truth if assimilation_config.ground_truth else None
+        # The truth, where the provider has one, also measures the maps (MAE, the curve).
+        truth = fields.truth
         if assimilation_config.ground_truth and truth is None:
             raise ValueError(f'scheme {self.config.scheme} needs the truth; fields provider '
                              f"{p.fields!r} gives none")
@@ -52,12 +60,19 @@ class AssimilatorNode(Node):
         self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
                                 start_cells=start, seed=p.seed, silence_s=p.silence_s)
         self.refusals = Refusals(self.get_logger(), counts=self.core.counters)
-        self.episodes, self.altitude, self.linger = p.episodes, p.altitude_m, p.linger_s
+        self.schedule = Schedule(p.schedule(), self.grid.n, self.config.n_drones)
+        self.evaluating = False
+        self.run_dir, self.walls, self.t0 = p.run_dir, [], time.monotonic()
+        if self.run_dir:
+            os.makedirs(self.run_dir, exist_ok=True)
+            write_atomic(os.path.join(self.run_dir, 'assimilator_params.json'),
+                         json.dumps(dataclasses.asdict(p), indent=1))
+        self.altitude, self.linger = p.altitude_m, p.linger_s
         self.summary_path = p.summary_path
         self.summaries = []
 
         self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
-        self.state_pub = self.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.LATEST)
+        self.state_pub = self.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
         self.reward_pub = self.create_publisher(RewardSplit, topics.REWARDS, qos.EVENTS)
         self.analysis_pub = self.create_publisher(PollutionMap, topics.ANALYSIS, qos.LATEST)
         self.variance_pub = self.create_publisher(PollutionMap, topics.VARIANCE, qos.LATEST)
@@ -89,12 +104,24 @@ class AssimilatorNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def begin(self):
-        plan = self.core.begin_episode(self._now())
+        nxt = self.schedule.next()
+        if nxt is None:
+            return self.finish()
+        self.evaluating = nxt.evaluation
+        plan = self.core.begin_episode(self._now(), nxt.start_cells)
         m = EpisodeStart(episode=plan.episode, drone_ids=list(plan.drone_ids),
-                         start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist())
+                         start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist(),
+                         evaluation=nxt.evaluation)
         m.header.stamp, m.header.frame_id = self._stamp(), 'map'
         self.start_pub.publish(m)
-        self.get_logger().info(f'episode {plan.episode}: start cells {plan.start_cells.tolist()}')
+        kind = 'evaluation episode' if nxt.evaluation else 'episode'
+        self.get_logger().info(f'{kind} {plan.episode}: start cells {plan.start_cells.tolist()}')
+
+    def finish(self):
+        self.finished = True
+        self.get_logger().info(f'{self.schedule.episodes} episode(s), {self.schedule.steps} '
+                               f'steps done; exiting in {self.linger} s')
+        self.create_timer(max(self.linger, 1e-3), lambda: rclpy.try_shutdown())
 
     def try_start(self):
         missing = sorted(set(self.ids) - self.heard_ids)
@@ -170,7 +197,7 @@ class AssimilatorNode(Node):
         lost = [d for d, gone in zip(self.ids, self.core.lost) if gone]
         summary = {'episode': out.episode, 'steps': out.step, 'scheme': self.config.scheme,
                    'bias': self.config.bias, 'alpha': self.config.alpha,
-                   'delta': self.config.delta, 'lost': lost,
+                   'delta': self.config.delta, 'lost': lost, 'evaluation': self.evaluating,
                    'mean_analysis_ppm': float(np.mean(out.result.x_a)),
                    'mean_variance_ppm2': float(np.mean(out.result.variance))}
         self.summaries.append(summary)
@@ -181,12 +208,22 @@ class AssimilatorNode(Node):
                     json.dump(self.summaries, f, indent=1)
             except OSError as e:
                 self.get_logger().error(f'could not write the summary: {e}')
-        if self.episodes and out.episode + 1 >= self.episodes:
-            self.finished = True
-            self.get_logger().info(f'{self.episodes} episode(s) done; exiting in {self.linger} s')
-            self.create_timer(max(self.linger, 1e-3), lambda: rclpy.try_shutdown())
-        else:
-            self.begin()
+        mae = out.result.mae_analysis
+        row = self.schedule.finished(out.step, float('nan') if mae is None else mae)
+        if row is not None:
+            self.walls.append(time.monotonic() - self.t0)
+            self.get_logger().info(f'evaluation after {row.step} training steps '
+                                   f'({row.episodes} episodes): MAE(x_a) {row.mean:.4g} '
+                                   f'+- {row.std:.3g} ppm over {len(row.mae)} episodes')
+            if self.run_dir:
+                write_curve(self.run_dir, self.schedule.rows, self.walls,
+                            self.core.assimilation.mae_background or float('nan'))
+        elif not self.evaluating and self.schedule.training:
+            total = self.schedule.config.steps
+            self.get_logger().info(f'training: {self.schedule.steps}'
+                                   f'{f"/{total}" if total else ""} steps, '
+                                   f'{self.schedule.episodes} episodes')
+        self.begin()
 
     def publish_diagnostics(self):
         c = dict(self.core.counters, episode=self.core.episode, step=self.core.step,

@@ -106,10 +106,17 @@ class Coordinator:
         self._heard = np.full(N, -math.inf)
 
     # ------------------------------------------------------------------ episodes
-    def begin_episode(self, now: float) -> EpisodePlan:
+    def begin_episode(self, now: float, start_cells=None) -> EpisodePlan:
+        """The next episode, from start_cells if given (an evaluation episode: the random
+        stream is not drawn from), else the fixed or random start cells."""
         N = len(self.drone_ids)
-        start = (self.fixed_start if self.fixed_start is not None
-                 else random_start_cells(self._rng, self.grid.n, N))
+        if start_cells is not None:
+            start = np.asarray(start_cells, np.int64)
+            if start.shape != (N,) or np.any((start < 0) | (start >= self.grid.n)):
+                raise ValueError(f'start_cells must be {N} cells in [0, {self.grid.n})')
+        else:
+            start = (self.fixed_start if self.fixed_start is not None
+                     else random_start_cells(self._rng, self.grid.n, N))
         self.episode += 1
         self.step = 0
         self.assimilation.reset()

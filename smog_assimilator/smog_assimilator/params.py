@@ -6,6 +6,8 @@ from dataclasses import dataclass
 from smog_common.mission import MissionConfig
 from smog_common.params import param
 
+from .schedule import ScheduleConfig
+
 _M = MissionConfig()
 
 
@@ -14,7 +16,16 @@ class AssimilatorParams:
     n_drones: int = param(_M.n_drones, 'fleet size; drones are drone_0 ...')
     budgets: tuple = param((float(_M.budgets),), 'm of flight per drone: one value for all, '
                            'or one per drone')
-    episodes: int = param(1, 'episodes to run, then exit 0 (0 = until stopped)')
+    episodes: int = param(1, 'episodes to run, then exit 0 (0 = no limit); training '
+                          'episodes when eval_every > 0; ignored when steps is set')
+    steps: int = param(0, 'stop once this many training slots are done (0 = by episodes)')
+    eval_every: int = param(0, 'online training: an evaluation block every this many '
+                            'training steps, and first and last (0 = no evaluation)')
+    eval_episodes: int = param(10, 'episodes per evaluation block (held-out start cells)')
+    eval_seed: int = param(0, 'evaluation episodes start as SmogParallelEnv.reset(seed=s), '
+                           's = eval_seed, eval_seed + 1, ...')
+    run_dir: str = param('', 'write the learning curve (curve.csv, curve.png) and the '
+                         'parameters here ("" = nowhere)')
     seed: int = param(_M.seed, 'background seed and random start cells (the stream of '
                       'SmogParallelEnv.reset(seed))')
     start_cells: tuple = param((-1,), '[-1] = random distinct cells each episode; else one '
@@ -45,6 +56,11 @@ class AssimilatorParams:
                          'waits for')
     startup_timeout_s: float = param(60.0, 'episode 0 starts after this long even if the '
                                      'fleet is incomplete (with a warning)')
+
+    def schedule(self) -> ScheduleConfig:
+        return ScheduleConfig(episodes=self.episodes, steps=self.steps,
+                              eval_every=self.eval_every, eval_episodes=self.eval_episodes,
+                              eval_seed=self.eval_seed)
 
     def mission(self) -> MissionConfig:
         budgets = self.budgets if len(self.budgets) > 1 else self.budgets[0]

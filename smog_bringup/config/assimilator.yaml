@@ -4,7 +4,12 @@ assimilator:
   ros__parameters:
     n_drones: 3                # fleet size; drones are drone_0 ...
     budgets: [2000.0]          # m of flight per drone: one value for all, or one per drone
-    episodes: 1                # episodes to run, then exit 0 (0 = until stopped)
+    episodes: 1                # episodes to run, then exit 0 (0 = no limit); training episodes when eval_every > 0; ignored when steps is set
+    steps: 0                   # stop once this many training slots are done (0 = by episodes)
+    eval_every: 0              # online training: an evaluation block every this many training steps, and first and last (0 = no evaluation)
+    eval_episodes: 10          # episodes per evaluation block (held-out start cells)
+    eval_seed: 0               # evaluation episodes start as SmogParallelEnv.reset(seed=s), s = eval_seed, eval_seed + 1, ...
+    run_dir: ""                # write the learning curve (curve.csv, curve.png) and the parameters here ("" = nowhere)
     seed: 0                    # background seed and random start cells (the stream of SmogParallelEnv.reset(seed))
     start_cells: [-1]          # [-1] = random distinct cells each episode; else one cell per drone
     fields: sim                # provider of x_b and the truth (entry point group smog.fields; sim = the simulator)

@@ -20,7 +20,7 @@ launch:
 - arg:
     name: mode
     default: greedy_variance
-    description: 'Policy of every drone: greedy_variance, greedy_variance_per_m (per metre flown), random, lawnmower, or greedy (C51, needs checkpoint)'
+    description: 'Policy of every drone: greedy_variance, greedy_variance_per_m (per metre flown), random, lawnmower, greedy (C51, needs checkpoint), or train (online C51 training)'
 - arg:
     name: checkpoint
     default: ''
@@ -79,6 +79,34 @@ launch:
     default: '[-35.363261,149.16523,584.0]'
     description: 'vehicle:=sitl: the map''s SW corner [lat,lon,alt] shared by every bridge; drone i starts at the centre of cell i'
 - arg:
+    name: steps
+    default: '0'
+    description: 'Stop once this many training slots are done (0: stop after episodes)'
+- arg:
+    name: eval_every
+    default: '0'
+    description: 'mode train: an evaluation block (greedy, held-out start cells) every this many steps, first and last (0: none)'
+- arg:
+    name: eval_episodes
+    default: '10'
+    description: Episodes of one evaluation block
+- arg:
+    name: run_dir
+    default: ''
+    description: "mode train: the run's folder (checkpoints per drone, TensorBoard, curve.csv/png, parameters)"
+- arg:
+    name: preset
+    default: quick
+    description: 'mode train: the C51 settings of this offline-trainer preset (quick, paper)'
+- arg:
+    name: checkpoint_every
+    default: '1000'
+    description: 'mode train: steps between checkpoints'
+- arg:
+    name: init_checkpoint
+    default: ''
+    description: 'mode train: start from this C51 checkpoint instead of fresh weights'
+- arg:
     name: views
     default: 'true'
     description: "Publish the maps, drones and tracks as standard messages for RViz and Foxglove (/smog/view/*; the views node)"
@@ -98,6 +126,10 @@ launch:
     - {name: n_drones, value: $(var n_drones)}
     - {name: budgets, value: "$(eval '[float($(var budget))]')"}
     - {name: episodes, value: $(var episodes)}
+    - {name: steps, value: $(var steps)}
+    - {name: eval_every, value: $(var eval_every)}
+    - {name: eval_episodes, value: $(var eval_episodes)}
+    - {name: run_dir, value: "'$(var run_dir)'"}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
     - {name: viewers, value: $(var viewers)}
@@ -171,6 +203,11 @@ launch:
         - {name: delta, value: "$(eval 'float($(var delta))')"}
         - {name: checkpoint, value: "'$(var checkpoint)'"}
         - {name: seed, value: $(var seed)}
+        - {name: budget, value: "$(eval 'float($(var budget))')"}
+        - {name: preset, value: "'$(var preset)'"}
+        - {name: run_dir, value: "'$(var run_dir)'"}
+        - {name: checkpoint_every, value: $(var checkpoint_every)}
+        - {name: init_checkpoint, value: "'$(var init_checkpoint)'"}
 
 - group:
     if: "$(eval '$(var n_drones) > 1')"

@@ -333,7 +333,7 @@ def mission_topics(n_drones: int) -> list[tuple]:
         Waypoint,
     )
     found = [(topics.EPISODE_START, EpisodeStart, qos.LATEST),
-              (topics.GLOBAL_STATE, GlobalState, qos.LATEST),
+              (topics.GLOBAL_STATE, GlobalState, qos.EVENTS),
               (topics.REWARDS, RewardSplit, qos.EVENTS),
               (topics.ANALYSIS, PollutionMap, qos.LATEST),
               (topics.VARIANCE, PollutionMap, qos.LATEST),

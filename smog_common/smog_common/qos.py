@@ -3,8 +3,10 @@ subscriber match.
 
 Everything on the slot protocol is reliable and transient_local: a node that starts late, or
 whose discovery has not finished when a message goes out, still gets it (keys make the
-replays harmless). States and maps keep only the newest (depth 1); observations, waypoints
-and rewards keep a backlog (depth >= 10).
+replays harmless). Maps and episode starts keep only the newest (depth 1); global states,
+observations, waypoints and rewards keep a backlog (EVENTS): a learner must see every state
+of an episode, even when the next one follows at once (a landed drone answers nothing), and a
+reader that wants only the newest state reads with depth 1.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

@@ -9,3 +9,4 @@ BACKGROUND = '/smog/background'
 WAYPOINT = 'waypoint'
 OBSERVATION = 'observation'
 DRONE_STATUS = 'status'
+LEARNER = 'learner'  # LearnerStatus of an online-training policy node

@@ -15,3 +15,7 @@ uint32[] start_cells
 
 # Initial flight budget per drone, metres (B_max of the paper).
 float64[] budgets
+
+# True for an evaluation episode of online training: the learners fly greedily from fixed
+# held-out start cells and learn nothing from it. False for every other episode.
+bool evaluation

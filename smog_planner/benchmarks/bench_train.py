@@ -156,7 +156,8 @@ class LoopC51:
 # ============================================================================ measurement
 def make_replay(n_agents, obs_dim, n_actions, size, seed=0) -> MultiAgentReplayBuffer:
     rng = np.random.default_rng(seed)
-    rb = MultiAgentReplayBuffer(n_agents, obs_dim, n_actions, capacity=size, seed=seed)
+    rb = MultiAgentReplayBuffer(n_agents, obs_dim, n_actions, size,
+                                [np.random.default_rng([seed, i]) for i in range(n_agents)])
     chunk = 1000
     for start in range(0, size, chunk):
         t = min(chunk, size - start)

@@ -22,7 +22,13 @@ Why this is exactly N independent learners
 * Gradient clipping, when enabled, is computed per agent (norms over each agent's slice),
   never over the stacked tensor: a global norm would couple the agents.
 * Target networks are stacked copies, refreshed for all agents at the same training steps.
-`test/test_c51.py` checks all of this against N separately built `nn.Sequential` learners.
+* Randomness is per agent too: row j's initial weights come from its own generator
+  (`agent_init_seed(seed, agents[j])`), `act` draws row j's exploration from its own
+  Generator, and `learner.Learner` gives each agent its own replay-sampling stream.  So row
+  j of an N-agent learner evolves as a 1-agent learner of agent agents[j] fed the same
+  transitions: one drone's policy node training alone reproduces its row of the team.
+`test/test_c51.py` checks all of this against N separately built `nn.Sequential` learners,
+and against 1-agent `BatchedC51`s.
 
 Speed, same maths (benchmarks/bench_train.py):
 * The C51 loss only needs the logits of the action actually taken, so the online network's
@@ -34,7 +40,11 @@ Speed, same maths (benchmarks/bench_train.py):
   tensor with the bias as last row, so the forward is a single bmm, and the expected Q of
   all actions comes from one exp pass (exp(l) @ [z, 1] gives numerators and normalisers),
   with an exact max-shifted softmax as fallback when exp over/underflows.
-* Adam uses torch's fused kernel where available (same update rule).
+* Adam uses torch's fused kernel on CUDA (same update rule).  Not on CPU: there it rounds
+  the last elements of a tensor (its scalar tail) differently from the vectorised rest, so
+  an agent's row would depend on its place in the stack (measured: ulp-level differences in
+  exp_avg_sq between a team's learner and 1-agent learners); the foreach implementation
+  (~0.5 ms more per update at the paper's sizes) rounds every element alike.
 
 Choices the paper leaves open (paper: TF-Agents C51 with Table I values; where the paper is
 silent, TF-Agents' C51 defaults):
@@ -105,7 +115,8 @@ The atoms must cover the per-agent *discounted return*, not the per-step reward.
   `config.replace(v_min=..., v_max=...)`, or rescale rewards with `reward_scale`.
 Returns outside [v_min, v_max] are clipped onto the end atoms (biased, never unstable).
 
-Checkpoints: `save(path)` / `BatchedC51.load(path, device)` (see `save`).
+Checkpoints: `save(path)` / `BatchedC51.load(path, device)` (see `save`); `load(...,
+agents=[i])` keeps row i only (a drone's own learner from the team's checkpoint).
 
 `learner.Learner` is the per-step schedule around the networks and a replay buffer (warm-up
 exploration, storing transitions, an update every `train_every` steps): the offline trainer
@@ -134,7 +145,7 @@ from .replay import as_bool_mask
 
 __all__ = [
     "C51Config", "BatchedC51", "CheckpointError", "categorical_projection",
-    "support_bounds", "linear_epsilon",
+    "support_bounds", "linear_epsilon", "agent_init_seed",
 ]
 
 CHECKPOINT_FORMAT = "smog_planner.c51.BatchedC51"
@@ -142,6 +153,7 @@ CHECKPOINT_VERSION = 1
 _MAGIC = b"SMOGC51\x00"
 _HEADER = struct.Struct("<8sQ32s")  # magic, payload length, sha256(payload)
 _CLIP_MODES = ("per_variable", "per_agent_global")
+_ADAM_MOMENTS = ("exp_avg", "exp_avg_sq")  # per-element Adam state; its "step" is shared
 
 
 # ============================================================================ config
@@ -266,6 +278,12 @@ def support_bounds(r_min: float, r_max: float, gamma: float, horizon: Optional[i
     return lo - pad, hi + pad
 
 
+def agent_init_seed(seed: int, agent: int) -> int:
+    """Seed of agent `agent`'s initial weights in a run seeded `seed` (63 bits, valid for
+    torch.Generator.manual_seed): the same whichever learner holds that agent's row."""
+    return int(np.random.SeedSequence([seed, 0xC51, agent]).generate_state(1, np.uint64)[0] >> 1)
+
+
 # ============================================================================ projection
 def categorical_projection(target_support: torch.Tensor, probs: torch.Tensor,
                            v_min: float, v_max: float) -> torch.Tensor:
@@ -303,12 +321,16 @@ class BatchedC51:
         n_actions: A (cells + the dummy land action).
         config: C51Config.
         device: 'cpu' or 'cuda' (all tensors live there).
-        seed: seed of the weight initialisation (each agent gets different initial weights).
+        seed: seed (>= 0) of the weight initialisation of the run.
         dtype: torch.float32 (default) or torch.float64 (for exactness checks).
+        agents: the agent index of each row (default 0..N-1).  Row j's initial weights come
+            from its own generator, seeded agent_init_seed(seed, agents[j]), so a 1-agent
+            learner for agent i (a drone's policy node) starts exactly as row i of the
+            N-agent one; every later step of a row only involves that row (module doc).
 
-    Attributes: `train_step` (updates done), `env_step` (transitions seen, counted by `Learner`
-    for its schedule; saved in checkpoints), `metadata` (a dict of plain values saved with the
-    model).
+    Attributes: `agents`, `train_step` (updates done), `env_step` (transitions seen, counted
+    by `Learner` for its schedule; saved in checkpoints), `metadata` (a dict of plain values
+    saved with the model).
     """
 
     #: evaluate the online last layer only for the taken actions (same maths, much cheaper).
@@ -316,12 +338,17 @@ class BatchedC51:
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int,
                  config: Optional[C51Config] = None, device="cpu", seed: int = 0,
-                 dtype: torch.dtype = torch.float32):
+                 dtype: torch.dtype = torch.float32, agents: Optional[Sequence[int]] = None):
         for name, v in (("n_agents", n_agents), ("obs_dim", obs_dim), ("n_actions", n_actions)):
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+        agents = tuple(range(int(n_agents))) if agents is None else tuple(agents)
+        if len(agents) != n_agents or any(isinstance(x, bool) or int(x) != x or x < 0
+                                          for x in agents):
+            raise ValueError(f"agents must be {n_agents} integers >= 0, got {agents!r}")
+        self.agents = tuple(int(x) for x in agents)
         self.config = config if config is not None else C51Config()
         self.n_agents, self.obs_dim, self.n_actions = int(n_agents), int(obs_dim), int(n_actions)
         self.device = torch.device(device)
@@ -333,21 +360,25 @@ class BatchedC51:
         k, n = cfg.n_atoms, self.n_agents
         self.layer_sizes = (self.obs_dim, *cfg.hidden, self.n_actions * k)
 
-        # --- initialisation on CPU with a private generator (same weights on every device).
+        # --- initialisation on CPU with one private generator per row (same weights on every
+        # device, and for an agent whatever the other rows are).
         # Hidden layer l: weight (N, in, out), bias (N, 1, out) for baddbmm.
         # Output layer, stored action-major: weight (N, A, H, K), bias (N, A, K), so that the
         # (H, K) block of one action is contiguous (cheap index_select of the taken actions).
-        g = torch.Generator().manual_seed(self.seed)
-        params = []
         sizes = (self.obs_dim, *cfg.hidden)
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-            w = torch.empty(n, fan_in, fan_out, dtype=torch.float64)
-            std = math.sqrt(2.0 / fan_in) / 0.87962566103423978
-            nn.init.trunc_normal_(w, 0.0, std, -2 * std, 2 * std, generator=g)
-            params += [w, torch.zeros(n, 1, fan_out, dtype=torch.float64)]
-        w = torch.empty(n, self.n_actions, sizes[-1], k, dtype=torch.float64)
-        w.uniform_(-0.03, 0.03, generator=g)
-        params += [w, torch.full((n, self.n_actions, k), -0.2, dtype=torch.float64)]
+        weights = [torch.empty(n, fi, fo, dtype=torch.float64)
+                   for fi, fo in zip(sizes[:-1], sizes[1:])]
+        w_out = torch.empty(n, self.n_actions, sizes[-1], k, dtype=torch.float64)
+        for j, agent in enumerate(self.agents):
+            g = torch.Generator().manual_seed(agent_init_seed(self.seed, agent))
+            for w in weights:
+                std = math.sqrt(2.0 / w.shape[1]) / 0.87962566103423978
+                nn.init.trunc_normal_(w[j], 0.0, std, -2 * std, 2 * std, generator=g)
+            w_out[j].uniform_(-0.03, 0.03, generator=g)
+        params = []
+        for w in weights:
+            params += [w, torch.zeros(n, 1, w.shape[2], dtype=torch.float64)]
+        params += [w_out, torch.full((n, self.n_actions, k), -0.2, dtype=torch.float64)]
         self.params = [nn.Parameter(p.to(device=self.device, dtype=dtype)) for p in params]
         # Target networks: same tensors except the output layer, kept in the plain
         # (N, H, A*K) / (N, 1, A*K) layout, both views of ONE tensor (N, H+1, A*K) whose last
@@ -359,7 +390,7 @@ class BatchedC51:
         self.target_params = [p.detach().clone() for p in self.params[:-2]] + [
             self._target_out[:, :hdim], self._target_out[:, hdim:]]
         self.update_target(tau=1.0)
-        self.optimizer = _make_adam(self.params, cfg)
+        self.optimizer = _make_adam(self.params, cfg, self.device)
         self.support = torch.linspace(cfg.v_min, cfg.v_max, k, dtype=torch.float64).to(
             device=self.device, dtype=dtype)
         self._z_one = torch.stack([self.support, torch.ones_like(self.support)], dim=1)  # (K, 2)
@@ -417,6 +448,14 @@ class BatchedC51:
         out = torch.baddbmm(b_sel.unsqueeze(1), h.reshape(n * bsz, 1, hdim), w_sel)
         return out.view(n, bsz, k)
 
+    def _expected(self, p: torch.Tensor) -> torch.Tensor:
+        """sum_k z_k p_k over the last axis.  A product and a sum per row, not `p @ z`: a
+        matrix-vector product rounds a row differently depending on its place among the
+        others (measured: ulp-level differences between the rows of N agents and the same
+        rows alone), and row j must come out as it does in a 1-agent learner.  (The matrix
+        product e @ [z, 1] of target_distribution was measured to round every row alike.)"""
+        return (p * self.support).sum(-1)
+
     def _check_obs(self, obs: torch.Tensor, what: str = "obs") -> None:
         if obs.dim() != 3 or obs.shape[0] != self.n_agents or obs.shape[2] != self.obs_dim:
             raise ValueError(f"{what} must have shape ({self.n_agents}, B, {self.obs_dim}), "
@@ -435,41 +474,54 @@ class BatchedC51:
             x = x.unsqueeze(1)
         self._check_obs(x)
         logits = self._logits(self.target_params if target else self.params, x)  # (N, B, A, K)
-        q = torch.softmax(logits, dim=-1) @ self.support                         # (N, B, A)
+        q = self._expected(torch.softmax(logits, dim=-1))                         # (N, B, A)
         q = q.squeeze(1) if single else q
         return q.to(torch.float32).cpu().numpy()
 
-    def act(self, obs, masks, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    def act(self, obs, masks, epsilon: float, rngs: Sequence[np.random.Generator],
+            live=None) -> np.ndarray:
         """Epsilon-greedy joint action.
 
-        obs (N, obs_dim); masks (N, A) bool (or the env's int8 0/1), True = legal.  Each agent
+        obs (N, obs_dim); masks (N, A) bool (or the env's int8 0/1), True = legal; rngs: one
+        Generator per row (agent); live: (N,) bool, default all True.  Each live agent j
         independently explores with probability epsilon (uniform over its legal actions) or
-        takes the argmax of its expected Q over its legal actions (ties: lowest index).
+        takes the argmax of its expected Q over its legal actions (ties: lowest index).  Rows
+        not live (landed drones) take the land action A - 1, their masks unchecked.
         Returns (N,) int64.
-        RNG use is fixed: N uniforms, then one integer per exploring agent.
+        RNG use is fixed: per live agent, one uniform, then one integer if it explores.
+        (Only rngs[j] serves row j, so agent j acting alone in a 1-agent learner with the
+        same Generator draws the same.)
         """
         masks = as_bool_mask(masks, "masks")
         n, a = self.n_agents, self.n_actions
         if masks.shape != (n, a):
             raise ValueError(f"masks must have shape ({n}, {a}), got {masks.shape}")
+        live = np.ones(n, np.bool_) if live is None else np.asarray(live)
+        if live.shape != (n,) or live.dtype != np.bool_:
+            raise ValueError(f"live must be a ({n},) bool array, got {live.dtype} {live.shape}")
+        if len(rngs) != n:
+            raise ValueError(f"need one Generator per agent ({n}), got {len(rngs)}")
         counts = masks.sum(axis=1)
-        if np.any(counts == 0):
-            raise ValueError(f"agents {np.flatnonzero(counts == 0).tolist()} have no legal action")
+        if np.any((counts == 0) & live):
+            raise ValueError(f"agents {np.flatnonzero((counts == 0) & live).tolist()} have no "
+                             f"legal action")
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
-        explore = rng.random(n) < epsilon
-        actions = np.empty(n, np.int64)
-        if not explore.all():
-            q = self.q_values(obs)
-            q = np.where(masks, q, -np.inf)
-            actions[:] = np.argmax(q, axis=1)
+        explore = np.zeros(n, np.bool_)
+        for j in np.flatnonzero(live):
+            explore[j] = rngs[j].random() < epsilon
+        actions = np.full(n, a - 1, np.int64)
+        greedy = live & ~explore
+        if greedy.any():
+            q = np.where(masks, self.q_values(obs), -np.inf)
+            actions[greedy] = np.argmax(q, axis=1)[greedy]
         else:
             x = np.asarray(obs)
             if x.shape != (n, self.obs_dim):
                 raise ValueError(f"obs must have shape ({n}, {self.obs_dim}), got {x.shape}")
-        for i in np.flatnonzero(explore):
-            legal = np.flatnonzero(masks[i])
-            actions[i] = legal[rng.integers(len(legal))]
+        for j in np.flatnonzero(explore):
+            legal = np.flatnonzero(masks[j])
+            actions[j] = legal[rngs[j].integers(len(legal))]
         return actions
 
     # ---------------------------------------------------------------- learning
@@ -488,17 +540,21 @@ class BatchedC51:
         logits = self._logits(self.target_params, next_obs)           # (N, B, A, K)
         # softmax(logits) @ z for all actions from ONE exp pass: e = exp(logits), then
         # e @ [z, 1] gives numerator and normaliser of every action together (softmax needs
-        # no max-subtraction while exp neither overflows nor underflows to a tiny sum).  If
-        # anything came out non-finite or tiny, fall back to the exact per-action softmax.
+        # no max-subtraction while exp neither overflows nor underflows to a tiny sum).  An
+        # agent for which anything came out non-finite or tiny falls back to the exact
+        # per-action softmax; the choice is per agent, so that a row is computed as it would
+        # be alone in a 1-agent learner.
         e = logits.exp_()                                             # in place: logits is scratch
         num_den = e @ self._z_one                                     # (N, B, A, 2)
         den = num_den[..., 1]
-        if bool(torch.isfinite(num_den).all() and (den > self._tiny).all()):
-            q = num_den[..., 0] / den
-        else:  # rare: recompute the logits and take the exact (max-shifted) softmax
-            e = torch.softmax(self._logits(self.target_params, next_obs), dim=-1)
-            den = torch.ones_like(den)
-            q = e @ self.support
+        q = num_den[..., 0] / den
+        bad = ~(torch.isfinite(num_den).flatten(1).all(1) & (den > self._tiny).flatten(1).all(1))
+        if bool(bad.any()):  # rare: recompute the logits, exact (max-shifted) softmax there
+            exact = torch.softmax(self._logits(self.target_params, next_obs), dim=-1)
+            row = bad.view(n, 1, 1)
+            e = torch.where(row[..., None], exact, e)
+            den = torch.where(row, torch.ones_like(den), den)
+            q = torch.where(row, self._expected(exact), q)
         a_star = q.masked_fill(~next_masks, float("-inf")).argmax(dim=-1)  # (N, B)
         e_star = e.gather(2, a_star[:, :, None, None].expand(n, bsz, 1, k)).squeeze(2)
         p_star = e_star / den.gather(2, a_star[:, :, None])          # (N, B, K), sums to 1
@@ -567,7 +623,7 @@ class BatchedC51:
         if target_updated:
             self.update_target()
         with torch.no_grad():
-            q_taken = (logp.exp() @ self.support).mean(-1)
+            q_taken = self._expected(logp.exp()).mean(-1)
         return {
             "loss": loss.detach().to(torch.float32).cpu().numpy(),
             "grad_norm": grad_norm.to(torch.float32).cpu().numpy(),
@@ -581,15 +637,17 @@ class BatchedC51:
         """Per-agent gradient norms (N,), and clipping of each agent's own gradients."""
         n = self.n_agents
         grads = [p.grad for p in self.params]
+        # (N, P), reduced along each agent's contiguous row: torch rounds that alike for any
+        # N (a reduction across rows, dim 0 of (P, N), did not for N = 1)
         norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1)
-                             for g in grads])                    # (P, N)
-        total = torch.linalg.vector_norm(norms, dim=0)           # (N,)
+                             for g in grads], dim=1)
+        total = torch.linalg.vector_norm(norms, dim=1)           # (N,)
         clip = self.config.gradient_clipping
         if clip is not None:
             if self.config.gradient_clipping_mode == "per_variable":
                 # tf.clip_by_norm(g, c) = g * c / max(||g||, c), for each agent's slice of
                 # each variable
-                for g, nv in zip(grads, norms):
+                for g, nv in zip(grads, norms.T):
                     scale = clip / torch.clamp(nv, min=clip)
                     g.mul_(scale.view(n, *([1] * (g.dim() - 1))))
             else:
@@ -656,6 +714,7 @@ class BatchedC51:
             "n_agents": self.n_agents, "obs_dim": self.obs_dim, "n_actions": self.n_actions,
             "dtype": str(self.dtype).replace("torch.", ""),
             "seed": self.seed,
+            "agents": list(self.agents),
             "config": self.config.to_dict(),
             "params": {k: cpu(p) for k, p in zip(self.param_names, self.params)},
             "target_params": {k: cpu(p) for k, p in zip(self.param_names, self.target_params)},
@@ -667,7 +726,7 @@ class BatchedC51:
 
     def save(self, path: str) -> None:
         """Write a checkpoint: networks, target networks, Adam state, config, counters,
-        shapes, format version and `metadata`.
+        shapes, agent indices, format version and `metadata`.
 
         File = 8-byte magic, payload length, SHA-256 of the payload, then a `torch.save`
         payload of plain tensors/dicts (loadable with weights_only=True), written with
@@ -682,12 +741,19 @@ class BatchedC51:
     @classmethod
     def load(cls, path: str, device="cpu", *, n_agents: Optional[int] = None,
              obs_dim: Optional[int] = None, n_actions: Optional[int] = None,
-             config: Optional[C51Config] = None) -> BatchedC51:
+             config: Optional[C51Config] = None,
+             agents: Optional[Sequence[int]] = None) -> BatchedC51:
         """Read a checkpoint written by `save` onto `device`.
 
-        n_agents / obs_dim / n_actions / config: optional expectations of the caller; any
-        mismatch raises CheckpointError naming the field.  Missing, truncated, corrupted
-        (checksum), foreign or inconsistent files raise CheckpointError with the reason.
+        n_agents / obs_dim / n_actions / config: optional expectations of the caller about the
+        file; any mismatch raises CheckpointError naming the field.  agents: rows of the
+        checkpoint to keep (row indices, distinct), e.g. [i] for drone i's policy node
+        starting from a team's checkpoint: the learner gets those rows' networks, targets and
+        Adam moments (the step counts are shared) and the checkpoint's agent indices of
+        them, so it continues exactly as those rows of the whole team would.  Files written
+        before agent indices were saved load with agents 0..N-1.  Missing, truncated,
+        corrupted (checksum), foreign or inconsistent files raise CheckpointError with the
+        reason.
         """
         state = _read_checkpoint(path)
         try:
@@ -710,15 +776,19 @@ class BatchedC51:
             dtype = {"float32": torch.float32, "float64": torch.float64}.get(state["dtype"])
             if dtype is None:
                 raise CheckpointError(f"{path}: unsupported dtype {state['dtype']!r}")
+            state = dict(state, agents=state.get("agents", range(int(state["n_agents"]))))
+            if agents is not None:
+                state = _select_rows(state, agents, path)
             obj = cls(int(state["n_agents"]), int(state["obs_dim"]), int(state["n_actions"]),
-                      cfg, device=device, seed=int(state["seed"]), dtype=dtype)
+                      cfg, device=device, seed=int(state["seed"]), dtype=dtype,
+                      agents=state["agents"])
             obj._load_tensors(state, path)
             obj.train_step = int(state["train_step"])
             obj.env_step = int(state["env_step"])
             obj.metadata = dict(state["metadata"])
         except CheckpointError:
             raise
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
             raise CheckpointError(f"{path}: inconsistent checkpoint "
                                   f"({type(e).__name__}: {e})") from e
         return obj
@@ -745,21 +815,42 @@ class BatchedC51:
             raise CheckpointError(f"{path}: optimizer state does not match the network")
         for idx, s in st.items():
             p = self.params[int(idx)]
-            for k in ("exp_avg", "exp_avg_sq"):
+            for k in _ADAM_MOMENTS:
                 if k in s and tuple(s[k].shape) != tuple(p.shape):
                     raise CheckpointError(f"{path}: optimizer {k} of parameter {idx} has shape "
                                           f"{tuple(s[k].shape)}, expected {tuple(p.shape)}")
-        self.optimizer.load_state_dict(opt)
+        # The Adam implementation is this device's choice (_make_adam), not the saving one's.
+        mine = self.optimizer.param_groups[0]
+        self.optimizer.load_state_dict(dict(opt, param_groups=[
+            dict(groups[0], fused=mine["fused"], foreach=mine["foreach"])]))
 
 
-def _make_adam(params, cfg: C51Config) -> torch.optim.Adam:
-    """Adam over the stacked parameters; the fused kernel when the device supports it (same
-    update rule, one pass over memory instead of ~10)."""
+def _select_rows(state: dict[str, Any], rows: Sequence[int], path: str) -> dict[str, Any]:
+    """The checkpoint state of rows `rows` of a checkpoint's learners only (BatchedC51.load)."""
+    n = int(state["n_agents"])
+    rows = [int(r) for r in rows]
+    if not rows or len(set(rows)) != len(rows) or not all(0 <= r < n for r in rows):
+        raise CheckpointError(f"{path}: cannot select rows {rows} of a checkpoint of {n} "
+                              f"agents (need distinct rows in [0, {n}))")
+    idx = torch.tensor(rows)
+    opt = state["optimizer"]
+    return dict(
+        state, n_agents=len(rows), agents=[int(state["agents"][r]) for r in rows],
+        params={k: t[idx] for k, t in state["params"].items()},
+        target_params={k: t[idx] for k, t in state["target_params"].items()},
+        optimizer=dict(opt, state={i: {k: v[idx] if k in _ADAM_MOMENTS else v
+                                       for k, v in s.items()}
+                                   for i, s in opt.get("state", {}).items()}))
+
+
+def _make_adam(params, cfg: C51Config, device: torch.device) -> torch.optim.Adam:
+    """Adam over the stacked parameters: fused on CUDA (one pass over memory instead of
+    ~10), foreach on CPU, where the fused kernel's rounding depends on an element's position
+    (module doc, "Speed")."""
     kw = dict(lr=cfg.lr, betas=cfg.adam_betas, eps=cfg.adam_eps)
-    try:
+    if device.type == "cuda":
         return torch.optim.Adam(params, fused=True, **kw)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, **kw)
+    return torch.optim.Adam(params, foreach=True, **kw)
 
 
 def _read_checkpoint(path: str) -> dict[str, Any]:

@@ -8,42 +8,18 @@ carry a `format` name and `version` checked by `check_format`, and refuse a bad 
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Mapping
-from typing import IO, Any, Union
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+
+from smog_common.atomic import write_atomic
 
 __all__ = ["CheckpointError", "write_atomic", "check_format", "restore_rng"]
 
 
 class CheckpointError(ValueError):
     """A checkpoint cannot be read or does not match what is expected."""
-
-
-def write_atomic(path: Union[str, os.PathLike],
-                 data: Union[bytes, str, Callable[[IO[bytes]], Any]]) -> None:
-    """Write `data` to `path` so that `path` only ever holds the old or the complete new file.
-
-    data: bytes, text (UTF-8) or a function that writes to the open binary file.  Written to
-    `path + '.tmp'` (the same folder, so the rename cannot cross file systems), fsync'ed,
-    then renamed over `path`; a failed write removes the temporary file.
-    """
-    path = os.fspath(path)
-    tmp = path + ".tmp"
-    try:
-        with open(tmp, "wb") as f:
-            if callable(data):
-                data(f)
-            else:
-                f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def check_format(header: Any, path, fmt: str, version: int, what: str) -> None:

@@ -2,12 +2,22 @@
 updating), shared by the offline trainer and anything else that produces transitions."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Optional
 
 import numpy as np
 
-from .c51 import BatchedC51
+from .c51 import BatchedC51, C51Config
+from .checkpoint import CheckpointError, restore_rng
 from .replay import MultiAgentReplayBuffer
+
+
+def agent_streams(seed: int, agent: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """(explore_rng, replay_rng) of agent `agent` in a run seeded `seed`: its epsilon-greedy
+    draws and its replay sampling.  Keyed by the agent alone, so that a drone's learner in
+    its own process draws what its row of the team's learner draws."""
+    explore, replay = np.random.SeedSequence([seed, 0x5306, agent]).spawn(2)
+    return np.random.default_rng(explore), np.random.default_rng(replay)
 
 
 class Learner:
@@ -24,15 +34,39 @@ class Learner:
     The step count is the networks' env_step, so it is saved and restored with them; the
     warm-up is by steps, the update condition by buffer fill, so a learner resumed with an
     empty buffer explores as before but pauses its updates until the buffer refills.
+
+    Every random stream is per agent (initial weights, exploration, replay sampling; see
+    `create`), and the schedule depends only on the step count, so the learner of agents
+    [i] fed row i of the team's transitions acts and learns exactly as row i of the learner
+    of all agents.
     """
 
-    def __init__(self, net: BatchedC51, replay: MultiAgentReplayBuffer):
+    def __init__(self, net: BatchedC51, replay: MultiAgentReplayBuffer,
+                 explore_rngs: Sequence[np.random.Generator]):
         shapes = ((net.n_agents, net.obs_dim, net.n_actions),
                   (replay.n_agents, replay.obs_dim, replay.n_actions))
         if shapes[0] != shapes[1]:
             raise ValueError(f"networks (n_agents, obs_dim, n_actions) {shapes[0]} do not match "
                              f"the replay buffer's {shapes[1]}")
+        if len(explore_rngs) != net.n_agents:
+            raise ValueError(f"need one explore Generator per agent ({net.n_agents}), "
+                             f"got {len(explore_rngs)}")
         self.net, self.replay = net, replay
+        self.explore_rngs = list(explore_rngs)
+
+    @classmethod
+    def create(cls, obs_dim: int, n_actions: int, config: C51Config, seed: int,
+               agents: Sequence[int], device="cpu") -> Learner:
+        """A new learner of the agents `agents` (their indices in the team) of a run seeded
+        `seed`: networks, replay buffer and exploration all from the agents' own streams
+        (`agent_init_seed`, `agent_streams`)."""
+        agents = tuple(agents)
+        streams = [agent_streams(seed, a) for a in agents]
+        net = BatchedC51(len(agents), obs_dim, n_actions, config, device=device, seed=seed,
+                         agents=agents)
+        replay = MultiAgentReplayBuffer(len(agents), obs_dim, n_actions, config.buffer_capacity,
+                                        rngs=[r for _, r in streams])
+        return cls(net, replay, [e for e, _ in streams])
 
     @property
     def steps(self) -> int:
@@ -44,10 +78,11 @@ class Learner:
         cfg = self.net.config
         return 1.0 if self.steps < cfg.learning_starts else cfg.epsilon(self.steps)
 
-    def act(self, obs, masks, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        """Joint epsilon-greedy action (BatchedC51.act) and the epsilon it used."""
+    def act(self, obs, masks, live=None) -> tuple[np.ndarray, float]:
+        """Joint epsilon-greedy action (BatchedC51.act with the agents' own explore
+        Generators; rows not live land) and the epsilon it used."""
         eps = self.epsilon()
-        return self.net.act(obs, masks, eps, rng), eps
+        return self.net.act(obs, masks, eps, self.explore_rngs, live), eps
 
     def observe(self, obs, actions, rewards, next_obs, next_masks, done,
                 truncated=False) -> Optional[dict[str, Any]]:
@@ -59,3 +94,14 @@ class Learner:
         if self.replay.size < cfg.learning_starts or self.steps % cfg.train_every:
             return None
         return self.net.update(self.replay.sample(cfg.batch_size))
+
+    def rng_states(self) -> list[dict]:
+        """The explore Generators' states (JSON-able; the replay buffer saves its own)."""
+        return [g.bit_generator.state for g in self.explore_rngs]
+
+    def restore_rngs(self, states: list[dict], path: str) -> None:
+        """Continue the explore streams from `rng_states()` saved in the checkpoint `path`."""
+        if not isinstance(states, list) or len(states) != self.net.n_agents:
+            raise CheckpointError(f"{path}: need {self.net.n_agents} explore RNG states, got "
+                                  f"{len(states) if isinstance(states, list) else states!r}")
+        self.explore_rngs = [restore_rng(s, path) for s in states]

@@ -13,13 +13,15 @@ MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
                'greedy_variance': ('alpha', 'delta', 'v0'),
                'greedy_variance_per_m': ('alpha', 'delta', 'v0'),
                'greedy': ('checkpoint', 'device', 'epsilon', 'seed')}
+# mode 'train' (online.py) is no policy of policies.py: the node builds its learner itself.
 
 
 @dataclass(frozen=True)
 class PolicyParams:
     drone_id: str = param('', '"" = the last namespace component')
     mode: str = param('greedy_variance', 'greedy (C51 from checkpoint), random, lawnmower, '
-                      'greedy_variance, greedy_variance_per_m (variance reduction per metre)')
+                      'greedy_variance, greedy_variance_per_m (variance reduction per metre), '
+                      'train (online C51 training, online.py)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
@@ -28,6 +30,24 @@ class PolicyParams:
     delta: float = param(_M.delta, 'greedy_variance*: correlation decay, 1/m')
     v0: float = param(_M.v0, 'greedy_variance*: observation-error variance, ppm^2')
     device: str = param('cpu', 'cpu or cuda')
+    preset: str = param('quick', 'train: the C51 settings of this offline-trainer preset '
+                        '(quick, paper)')
+    run_dir: str = param('', 'train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard '
+                         'scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there')
+    checkpoint_every: int = param(1000, 'train: env steps between checkpoints (also one '
+                                  'before every evaluation block)')
+    init_checkpoint: str = param('', 'train: start from this C51 checkpoint (its row for this '
+                                 'drone) instead of fresh weights')
+    budget: float = param(float(_M.budgets), "train: the mission's budget per drone, m (the "
+                          'support of the atoms for GT rewards)')
+    bias: str = param(_M.bias, "train: the assimilator's bias (the support of the atoms)")
+    scheme: str = param(_M.scheme, "train: the assimilator's reward scheme (the support)")
+    threads: int = param(1, 'train: torch intra-op threads')
+
+    def mission(self, n_drones: int) -> MissionConfig:
+        return MissionConfig(n_drones=n_drones, budgets=self.budget, alpha=self.alpha,
+                             delta=self.delta, bias=self.bias, v0=self.v0, scheme=self.scheme,
+                             seed=self.seed)
 
     def policy_kwargs(self) -> dict:
         return {k: getattr(self, k) for k in MODE_PARAMS.get(self.mode, ())}

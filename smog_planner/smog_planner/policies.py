@@ -17,6 +17,7 @@ Policies (the baselines a user would pick instead of the learned one):
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -411,7 +412,9 @@ class LearnedPolicy(Policy):
     """The trained independent C51 learners (smog_planner.c51.BatchedC51), one per drone.
 
     Observations are encoded exactly as the env encodes them (observation.encode_state with
-    positions = cell centres); epsilon = 0 is the greedy evaluation policy.
+    positions = cell centres); epsilon = 0 is the greedy evaluation policy.  Each drone
+    explores from its own Generator, default_rng([seed, episode, step, agent index]);
+    inactive drones land.
     """
 
     name = 'greedy'
@@ -433,8 +436,10 @@ class LearnedPolicy(Policy):
         if lr.n_agents != view.n_drones or lr.n_actions != view.grid.n + 1:
             raise ValueError(f'learner is for {lr.n_agents} drones and {lr.n_actions} actions; '
                              f'the view has {view.n_drones} drones and {view.grid.n + 1} actions')
-        return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon,
-                                 self._rng(view)), dtype=np.int64)
+        rngs = [np.random.default_rng([self.seed, view.episode, view.step, a])
+                for a in lr.agents]
+        return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon, rngs,
+                                 view.active), dtype=np.int64)
 
 
 # ------------------------------------------------------------------------------- factory
@@ -459,6 +464,9 @@ def make_policy(name: str, **kwargs) -> Policy:
         if not path:
             raise ValueError("policy 'greedy' (learned C51) needs checkpoint=<path>")
         device = kw.pop('device', 'cpu')
+        if os.path.isdir(path):  # an online training run: its drones' newest checkpoints
+            from .online import team_net
+            return LearnedPolicy(team_net(path), **kw)
         from .c51 import BatchedC51  # torch only when a learned policy is asked for
         return LearnedPolicy(BatchedC51.load(path, device), **kw)
     raise ValueError(f'unknown policy {name!r}; choose one of {POLICY_NAMES}')

@@ -5,7 +5,15 @@ answers each state (episode e, step t) in which its drone is active with <ns>/wa
 (e, t + 1). Every policy computes the team's joint action deterministically from the shared
 state and keeps its own entry, so independent nodes agree (e.g. random navigation never
 sends two drones to one cell).
+
+mode train: the drone's own C51 learner learns online (online.py) from the states, its entry
+of /smog/rewards and /smog/episode_start (evaluation episodes are flown greedily); publishes
+<ns>/learner (LearnerStatus) after each slot.
 """
+import dataclasses
+import json
+import os
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -15,8 +23,16 @@ from smog_common.convert import drone_id_from_namespace, map_grid, map_values
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.spin import run
-from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
+from smog_msgs.msg import (
+    EpisodeStart,
+    GlobalState,
+    LearnerStatus,
+    PollutionMap,
+    RewardSplit,
+    Waypoint,
+)
 
+from .observation import encode_observations, encode_state, obs_dim
 from .params import PolicyParams
 from .policies import make_policy, view_from_state
 
@@ -26,8 +42,16 @@ class PolicyNode(Node):
         super().__init__('policy')
         p = declare(self, PolicyParams)
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
-        self.mode = p.mode
-        self.policy = make_policy(self.mode, **p.policy_kwargs())
+        self.mode, self.params = p.mode, p
+        self.training = self.mode == 'train'
+        # Online training builds its learner at the first state (it needs the fleet's size
+        # and the background for the atoms' support).
+        self.policy = _NeedsBackground() if self.training else \
+            make_policy(self.mode, **p.policy_kwargs())
+        self.online = None
+        self.rewards: dict[tuple[int, int], float] = {}  # (episode, step) -> own reward
+        self.evaluation: dict[int, bool] = {}            # episode -> evaluation?
+        self.pending: dict[tuple[int, int], GlobalState] = {}
         self.x_b = None
         self.waiting = None  # a state that arrived before the background greedy_variance needs
         self.episode = -1
@@ -37,8 +61,13 @@ class PolicyNode(Node):
         self.pub = self.create_publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_timer(1.0, self.publish_diagnostics)
-        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.LATEST)
+        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS)
         self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background, qos.LATEST)
+        if self.training:
+            self.create_subscription(RewardSplit, topics.REWARDS, self.on_rewards, qos.EVENTS)
+            self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start,
+                                     qos.LATEST)
+            self.status_pub = self.create_publisher(LearnerStatus, topics.LEARNER, qos.STATUS)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
     def on_background(self, msg: PollutionMap):
@@ -85,18 +114,136 @@ class PolicyNode(Node):
         # Who sensed at step t: the drones still active in state t (landing senses nothing).
         self.observed.setdefault(s.step, cells[active])
         self.answered.add((s.episode, s.step))
+        if self.training:
+            return self.queue(s, grid, view, i)
         if s.done or not active[i]:
             return
-        a = int(self.policy.joint_actions(view)[i])
+        self.fly(s, int(self.policy.joint_actions(view)[i]), grid)
+
+    def fly(self, s: GlobalState, a: int, grid):
         land = a == grid.n
         w = Waypoint(drone_id=self.drone_id, episode=s.episode, step=s.step + 1,
                      cell=0 if land else a, land=land)
         w.header.stamp, w.header.frame_id = self.get_clock().now().to_msg(), 'map'
         self.pub.publish(w)
 
+    # ------------------------------------------------------------ online training
+    def on_rewards(self, m: RewardSplit):
+        if self.drone_id in m.drone_ids:
+            self.rewards[(m.episode, m.step)] = float(m.rewards[list(m.drone_ids).index(
+                self.drone_id)])
+            self.advance()
+
+    def on_start(self, m: EpisodeStart):
+        self.evaluation[m.episode] = bool(m.evaluation)
+        self.advance()
+
+    def queue(self, s: GlobalState, grid, view, i: int):
+        # A state is learned from once its slot's reward is in (the split comes separately).
+        self.pending[(s.episode, s.step)] = (s, grid, view, i)
+        self.advance()
+
+    def advance(self):
+        while self.pending:
+            key = min(self.pending)
+            e, t = key
+            if t > 0 and not self.evaluation.get(e, True) and key not in self.rewards:
+                if any(k[0] > e for k in self.pending):  # its reward will not come now
+                    self.pending.pop(key)
+                    self._refuse('unlearnable', f'episode {e} step {t}: no reward split')
+                    continue
+                return
+            if e not in self.evaluation:
+                return
+            s, grid, view, i = self.pending.pop(key)
+            if self.online is None:
+                self.online = self.make_learner(view, grid, i)
+            state = encode_state(grid, view.x_a, grid.centre(view.cells), view.budgets)
+            obs = encode_observations(state, view.n_drones)[i]
+            a = self.online.slot(e, t, self.evaluation[e], obs, view.action_mask[i],
+                                 bool(view.active[i]), self.rewards.pop(key, None), s.done)
+            if a is not None:
+                self.fly(s, a, grid)
+            for old in [k for k in self.rewards if k[0] < e]:
+                del self.rewards[old]
+            if t == 0 and self.evaluation[e]:
+                self.online.save()  # what an evaluation block evaluates is kept
+            self.publish_status(e, t)
+
+    def make_learner(self, view, grid, i: int):
+        import torch
+
+        from .c51 import BatchedC51
+        from .learner import Learner, agent_streams
+        from .online import OnlineLearner, resume
+        from .replay import MultiAgentReplayBuffer
+        from .train_config import c51_config, preset
+        p, log = self.params, self.get_logger()
+        torch.set_num_threads(p.threads)
+        n = view.n_drones
+        cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
+        c51, rule = c51_config(cfg, self.x_b, grid.resolution)
+        folder = os.path.join(p.run_dir, self.drone_id) if p.run_dir else None
+        found = resume(folder, log=log.warn) if folder else None
+        if found is not None:
+            learner, _, gen = found
+            log.info(f'{self.drone_id}: resuming online training from {gen} '
+                     f'(step {learner.steps})')
+        elif p.init_checkpoint:
+            net = BatchedC51.load(p.init_checkpoint, device=p.device, agents=[i])
+            explore, replay_rng = agent_streams(p.seed, i)
+            replay = MultiAgentReplayBuffer(1, net.obs_dim, net.n_actions,
+                                            net.config.buffer_capacity, rngs=[replay_rng])
+            learner = Learner(net, replay, [explore])
+            log.info(f'{self.drone_id}: online training from {p.init_checkpoint} (row {i}, '
+                     f'step {learner.steps})')
+        else:
+            learner = Learner.create(obs_dim(grid.n, n), grid.n + 1, c51, p.seed, [i],
+                                     device=p.device)
+            log.info(f'{self.drone_id}: online training from scratch, preset {p.preset}, '
+                     f'support [{c51.v_min:.4g}, {c51.v_max:.4g}] ({rule})')
+        scalars = None
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+            with open(os.path.join(folder, 'params.json'), 'w') as f:
+                json.dump(dataclasses.asdict(p), f, indent=1)
+            from torch.utils.tensorboard import SummaryWriter
+            self.writer = SummaryWriter(os.path.join(p.run_dir, 'tb', self.drone_id),
+                                        flush_secs=10)
+            scalars = self.writer.add_scalar
+        else:
+            log.warn(f'{self.drone_id}: no run_dir: online training keeps no checkpoint')
+        online = OnlineLearner(learner, grid.n, folder, p.checkpoint_every,
+                               log=log.info, scalars=scalars)
+        if found is not None:
+            online.checkpoint = found[2]
+        return online
+
+    def publish_status(self, e: int, t: int):
+        o = self.online
+        m = LearnerStatus(drone_id=self.drone_id, episode=e, step=t,
+                          env_step=o.learner.steps, train_step=o.learner.net.train_step,
+                          epsilon=float(o.epsilon), loss=o.last_loss,
+                          last_return=float(o.last_return), checkpoint=o.checkpoint)
+        m.header.stamp = self.get_clock().now().to_msg()
+        self.status_pub.publish(m)
+
+    def destroy_node(self):
+        if self.online is not None:
+            self.online.save()
+            if getattr(self, 'writer', None) is not None:
+                self.writer.close()
+        return super().destroy_node()
+
     def publish_diagnostics(self):
         self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}', self.refusals.counts,
                                               self.get_clock().now().to_msg()))
+
+
+class _NeedsBackground:
+    """Mode train's stand-in policy until its learner exists: wait for the background."""
+
+    needs_background = True
 
 
 def main(args=None):

@@ -28,9 +28,14 @@ transition's obs.  Storing the state once plus agent ids would cut this ~3x, but
 buffer to the env's observation layout; kept general here.  Masks may be given as bool or
 as the env's int8 0/1 `action_mask`.
 
-Sampling is uniform with replacement (as TF-Agents' TFUniformReplayBuffer and SB3/CleanRL)
-from a `numpy.random.Generator` that is part of the buffer's saved state, so a run resumed
-from `save()`/`load()` draws exactly the batches the uninterrupted run would have drawn.
+Sampling is uniform with replacement (as TF-Agents' TFUniformReplayBuffer and SB3/CleanRL),
+separately for each agent: agent j draws its own indices from its own `numpy.random.Generator`
+rngs[j].  Every agent still learns from the team's joint transitions (all rows of a slot are
+stored together), but not from the same ones in a batch, so that a drone's learner alone in
+its own process (a 1-agent buffer with that agent's Generator) samples exactly what its row
+of the N-agent buffer samples.  The Generators are part of the buffer's saved state, so a run
+resumed from `save()`/`load()` draws exactly the batches the uninterrupted run would have
+drawn.
 
 Checkpoints are plain `.npz` files (no pickle: loaded with allow_pickle=False), written with
 `checkpoint.write_atomic`.  Unreadable, truncated, corrupted (zip CRC) or inconsistent files
@@ -41,6 +46,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Sequence
 from typing import Optional
 
 import numpy as np
@@ -50,7 +56,7 @@ from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 __all__ = ["CheckpointError", "MultiAgentReplayBuffer", "BATCH_KEYS", "as_bool_mask"]
 
 REPLAY_FORMAT = "smog_planner.replay.MultiAgentReplayBuffer"
-REPLAY_FORMAT_VERSION = 1
+REPLAY_FORMAT_VERSION = 2  # 2: one sampling Generator per agent
 
 #: keys of the dict returned by `MultiAgentReplayBuffer.sample` (all agent-major, (N, B, ...)).
 BATCH_KEYS = ("obs", "actions", "rewards", "next_obs", "next_masks", "dones", "truncated")
@@ -86,12 +92,12 @@ class MultiAgentReplayBuffer:
         obs_dim: length of one agent's observation vector.
         n_actions: A (size of the legal-action masks).
         capacity: number of joint transitions kept (paper Table I: 3e5).
-        seed: seed of the sampling Generator (ignored if `rng` is given).
-        rng: a `numpy.random.Generator` to sample with (its state is saved in checkpoints).
+        rngs: one `numpy.random.Generator` per agent, that agent's sampling stream (their
+            states are saved in checkpoints); `learner.agent_streams` makes them.
     """
 
-    def __init__(self, n_agents: int, obs_dim: int, n_actions: int, capacity: int = 300_000,
-                 seed: Optional[int] = None, rng: Optional[np.random.Generator] = None):
+    def __init__(self, n_agents: int, obs_dim: int, n_actions: int, capacity: int,
+                 rngs: Sequence[np.random.Generator]):
         for name, v in (("n_agents", n_agents), ("obs_dim", obs_dim), ("n_actions", n_actions),
                         ("capacity", capacity)):
             if int(v) != v or v < 1:
@@ -100,7 +106,10 @@ class MultiAgentReplayBuffer:
         self.obs_dim = int(obs_dim)
         self.n_actions = int(n_actions)
         self.capacity = int(capacity)
-        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        self.rngs = list(rngs)
+        if len(self.rngs) != self.n_agents:
+            raise ValueError(f"need one Generator per agent ({self.n_agents}), "
+                             f"got {len(self.rngs)}")
         n, c = self.n_agents, self.capacity
         self._data: dict[str, np.ndarray] = {
             "obs": np.zeros((n, c, self.obs_dim), np.float32),
@@ -227,23 +236,22 @@ class MultiAgentReplayBuffer:
         return x
 
     # ------------------------------------------------------------------ reading
-    def sample(self, batch_size: int,
-               rng: Optional[np.random.Generator] = None) -> dict[str, np.ndarray]:
-        """Uniformly sample `batch_size` joint transitions (with replacement).
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        """Uniformly sample `batch_size` stored transitions (with replacement) for each agent.
 
-        Returns a dict with keys `BATCH_KEYS`, agent-major: obs (N, B, obs_dim) float32,
-        actions (N, B) int32, rewards (N, B) float32, next_obs (N, B, obs_dim),
+        Agent j's indices are rngs[j].integers(0, size, size=batch_size): each agent samples
+        its own transitions from its own stream (module doc).  Returns a dict with keys
+        `BATCH_KEYS`, agent-major, row j holding agent j's samples: obs (N, B, obs_dim)
+        float32, actions (N, B) int32, rewards (N, B) float32, next_obs (N, B, obs_dim),
         next_masks (N, B, A) bool, dones (N, B) bool, truncated (N, B) bool.
-        All agents see the same joint transitions (same indices), as in the paper's
-        shared-state independent learners.
         """
         if self._size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        g = self.rng if rng is None else rng
-        idx = g.integers(0, self._size, size=int(batch_size))
-        return {k: v[:, idx] for k, v in self._data.items()}
+        idx = np.stack([g.integers(0, self._size, size=int(batch_size)) for g in self.rngs])
+        rows = np.arange(self.n_agents)[:, None]
+        return {k: v[rows, idx] for k, v in self._data.items()}
 
     def get(self, k: str) -> np.ndarray:
         """Read-only view of the valid part of one stored array (agent-major)."""
@@ -254,16 +262,17 @@ class MultiAgentReplayBuffer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_meta(self) -> dict:
-        """The JSON metadata saved next to the arrays: format, shapes, ring state, RNG state."""
+        """The JSON metadata saved next to the arrays: format, shapes, ring state, RNG states."""
         return {
             "format": REPLAY_FORMAT, "version": REPLAY_FORMAT_VERSION,
             "n_agents": self.n_agents, "obs_dim": self.obs_dim, "n_actions": self.n_actions,
             "capacity": self.capacity, "size": self._size, "ptr": self._ptr,
-            "total_added": self.total_added, "rng_state": self.rng.bit_generator.state,
+            "total_added": self.total_added,
+            "rng_states": [g.bit_generator.state for g in self.rngs],
         }
 
     def save(self, path: str) -> None:
-        """Write the buffer (valid slots only, plus ring pointer and RNG state) to `path`, an
+        """Write the buffer (valid slots only, plus ring pointer and RNG states) to `path`, an
         .npz file under exactly that name (atomically: a crash never leaves half a file)."""
         meta = json.dumps(self.state_meta())
         arrays = {k: v[:, : self._size] for k, v in self._data.items()}
@@ -296,7 +305,7 @@ class MultiAgentReplayBuffer:
         try:
             n, d, a, c = (int(meta[k]) for k in ("n_agents", "obs_dim", "n_actions", "capacity"))
             size, ptr, total = int(meta["size"]), int(meta["ptr"]), int(meta["total_added"])
-            rng_state = meta["rng_state"]
+            rng_states = list(meta["rng_states"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"{path}: incomplete replay metadata ({e})") from e
         for k, v in (expect or {}).items():
@@ -318,7 +327,9 @@ class MultiAgentReplayBuffer:
             if arrays[k].dtype != _DTYPES[k]:
                 raise CheckpointError(f"{path}: array {k} has dtype {arrays[k].dtype}, "
                                       f"expected {np.dtype(_DTYPES[k])}")
-        buf = cls(n, d, a, capacity=c, rng=restore_rng(rng_state, path))
+        if len(rng_states) != n:
+            raise CheckpointError(f"{path}: {len(rng_states)} RNG states for {n} agents")
+        buf = cls(n, d, a, c, [restore_rng(st, path) for st in rng_states])
         for k in _DTYPES:
             buf._data[k][:, :size] = arrays[k]
         buf._size, buf._ptr, buf.total_added = size, ptr, total

@@ -8,7 +8,7 @@
 Read top to bottom like a CleanRL script: config and presets, support bounds, the env as N
 rows, evaluation and the metrics file, the run's state, then `Trainer` (`fresh` / `resume`,
 `step`, `evaluate`, `save`, `run`) and `train`, which runs one.  The per-step learning
-schedule is c51.Learner; the command line and the plots are in train_cli.py.  Outputs in --out:
+schedule is learner.Learner; the command line and the plots are in train_cli.py.  Outputs in --out:
 
     metrics.csv         one row per evaluation (columns: METRIC_COLUMNS)
     curves.png          eval MAE(x_a) vs step (mean +- std band), MAE(x_b) line, baselines
@@ -26,15 +26,24 @@ one collect step per training iteration.
 
 Choices the paper leaves open (on top of those documented in c51.py)
 --------------------------------------------------------------------
-* Episodes: `env.reset(seed=s)` with s drawn from the trainer's episode generator, so each
-  episode starts from new random distinct cells (paper III.C).  The background x_b is the
-  mission's (one simulated map per mission, as the paper).
+* Episodes: each starts from new random distinct cells (paper III.C), drawn as the ROS
+  assimilator's Coordinator draws them: random_start_cells(episode_rng, n_cells, N) per
+  episode from episode_rng = default_rng(mission.seed), and training episode k is env
+  episode k (env.episode, which keys the drones' sensor noise as the nodes' episode counter
+  does).  So the in-process trainer flies exactly the episodes an online training over ROS
+  2 of the same mission flies.  The background x_b is the mission's (one simulated map per
+  mission, as the paper).
+* Random streams: all per agent (learner.agent_streams, c51.agent_init_seed): initial
+  weights, epsilon-greedy draws and replay sampling of drone i depend on (seed, i) only, and
+  a drone draws nothing once landed.  A drone's policy node training its own 1-agent learner
+  from the same transitions therefore acts and learns exactly as its row here.
 * Warm-up: the first `learning_starts` steps act uniformly at random over the legal actions
   (epsilon = 1; TF-Agents' tutorial collects them with a random policy, CleanRL's epsilon
   starts at 1); then epsilon = C51Config.epsilon(step) (TF-Agents default: constant 0.1).
 * Landed drones.  The env drops an agent once it lands, but the learners and the buffer are
-  batched over all N drones and sample the same joint transitions for every agent.  A landed
-  drone's row is stored as an *absorbing* transition:
+  batched over all N drones and store a row for every agent at every slot.  A landed drone
+  takes the land action without drawing (Learner.act with live), and its row is stored as an
+  *absorbing* transition:
       obs = next_obs = its last observation (the one returned when it landed),
       action = land, reward = 0, next mask = land only, done = True.
   Its C51 target is then exactly the point mass at 0, which IS the value of a landed drone
@@ -67,11 +76,12 @@ Choices the paper leaves open (on top of those documented in c51.py)
   save_replay), checkpoint.pt, then trainer_state.json, each written atomically
   (checkpoint.write_atomic).  The state names the step; on resume the learner's env_step and
   the buffer's total_added must agree with it, otherwise CheckpointError (a crash between the
-  writes).  A checkpoint may fall mid-episode: the state keeps the episode's env seed and the
-  joint actions so far, and resume replays them (the env is deterministic given both), checked
-  against a fingerprint of the observations.  With the buffer saved, a resumed run is
-  bit-identical to an uninterrupted one on CPU; without it, resume starts from an empty
-  buffer (learning pauses until it holds learning_starts transitions again) and says so.
+  writes).  A checkpoint may fall mid-episode: the state keeps the episode's start cells and
+  the joint actions so far, and resume replays them as the same env episode (the env is
+  deterministic given those), checked against a fingerprint of the observations.  With the
+  buffer saved, a resumed run is bit-identical to an uninterrupted one on CPU; without it,
+  resume starts from an empty buffer (learning pauses until it holds learning_starts
+  transitions again) and says so.
 """
 from __future__ import annotations
 
@@ -90,10 +100,12 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
+from smog_common.mission import random_start_cells
+
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
-from .learner import Learner
+from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import GreedyVariance, Lawnmower, LearnedPolicy, RandomNavigation, run_episode
 from .replay import MultiAgentReplayBuffer
@@ -101,6 +113,7 @@ from .train_config import (
     PRESETS,
     RESUMABLE_FIELDS,
     TrainConfig,
+    c51_config,
     preset,
     support_for,
 )
@@ -109,7 +122,7 @@ __all__ = ["TrainConfig", "PRESETS", "preset", "Trainer", "train", "saved_config
            "support_for", "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
 
 STATE_FORMAT = "smog_planner.train.TrainerState"
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: episodes by start cells, one explore RNG state per agent
 CHECKPOINT_NAME, STATE_NAME, REPLAY_NAME = "checkpoint.pt", "trainer_state.json", "replay.npz"
 METRICS_NAME, PLOT_NAME, BASELINES_NAME = "metrics.csv", "curves.png", "baselines.json"
 
@@ -132,13 +145,6 @@ METRIC_COLUMNS = (
     "eval_illegal",       # illegal actions in the eval episodes (must stay 0)
     "wall_time_s",        # training wall time so far, over all resumes
 )
-
-def _c51_config(cfg: TrainConfig, env: SmogParallelEnv) -> tuple[C51Config, str]:
-    base = C51Config(**cfg.c51)
-    if "v_min" in cfg.c51 or "v_max" in cfg.c51:
-        return base, "given"
-    lo, hi, rule = support_for(cfg.mission, env.x_b, env.grid.resolution, base.gamma)
-    return base.replace(v_min=lo, v_max=hi), rule
 
 
 # ============================================================================ small helpers
@@ -181,8 +187,12 @@ class _Team:
                 self.obs[i] = obs_dict[a]["observation"]
                 self.mask[i] = obs_dict[a]["action_mask"].astype(np.bool_)
 
-    def reset(self, seed: int) -> None:
-        obs, _ = self.env.reset(seed=int(seed))
+    def reset(self, start_cells: Sequence[int], episode: int) -> None:
+        """Start training episode `episode` from `start_cells` as env episode `episode` (a
+        plain reset advances the env's counter by one: it is set first, so that a resumed
+        run, whose env is new, continues the count too)."""
+        self.env.episode = episode - 1
+        obs, _ = self.env.reset(options={"start_cells": start_cells})
         self._take(obs)
 
     def live(self) -> np.ndarray:
@@ -279,16 +289,18 @@ class RunFiles:
 
 @dataclass
 class Episode:
-    """The training episode in flight; its env seed and joint actions replay it on resume."""
+    """The training episode in flight; its start cells and joint actions replay it on resume."""
 
-    seed: int
+    start_cells: list[int]
     actions: list[list[int]]
     returns: list[float]     # per agent, undiscounted, live slots only
     team_return: float
 
     @classmethod
-    def start(cls, rng: np.random.Generator, n_agents: int) -> Episode:
-        return cls(int(rng.integers(2 ** 31)), [], [0.0] * n_agents, 0.0)
+    def start(cls, rng: np.random.Generator, n_cells: int, n_agents: int) -> Episode:
+        """The next episode, its start cells drawn as the assimilator's Coordinator does."""
+        return cls(random_start_cells(rng, n_cells, n_agents).tolist(), [], [0.0] * n_agents,
+                   0.0)
 
 
 @dataclass
@@ -329,8 +341,7 @@ class LoopState:
     wall_before: float                  # training wall time of the earlier sessions (s)
     episode: Episode
     tally: Tally
-    episode_rng: np.random.Generator    # env seeds of the training episodes
-    explore_rng: np.random.Generator    # epsilon-greedy draws
+    episode_rng: np.random.Generator    # start cells of the training episodes
 
 
 @dataclass
@@ -353,7 +364,7 @@ class Setup:
         os.makedirs(cfg.out, exist_ok=True)
         torch.set_num_threads(int(cfg.threads))
         env, eval_env = SmogParallelEnv(cfg.mission), SmogParallelEnv(cfg.mission)
-        c51, rule = _c51_config(cfg, env)
+        c51, rule = c51_config(cfg, env.x_b, env.grid.resolution)
         seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
         s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start)
         s._log(log)
@@ -416,15 +427,13 @@ class Trainer:
                 os.remove(p)
         s = Setup.build(cfg, log)
         (n, d, a), c51 = s.dims, s.c51
-        seeds = np.random.SeedSequence([cfg.seed, 0x5306]).spawn(3)
-        episode_rng, explore_rng = np.random.default_rng(seeds[0]), np.random.default_rng(seeds[1])
-        net = BatchedC51(n, d, a, c51, device=cfg.device, seed=cfg.seed)
-        replay = MultiAgentReplayBuffer(n, d, a, c51.buffer_capacity,
-                                        rng=np.random.default_rng(seeds[2]))
-        state = LoopState(0, 0.0, Episode.start(episode_rng, n), Tally(), episode_rng, explore_rng)
-        s.team.reset(state.episode.seed)
+        learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
+        episode_rng = np.random.default_rng(cfg.mission.seed)  # the assimilator's stream
+        state = LoopState(0, 0.0, Episode.start(episode_rng, s.team.env.grid.n, n), Tally(),
+                          episode_rng)
+        s.team.reset(state.episode.start_cells, 0)
         write_atomic(files.metrics, ",".join(METRIC_COLUMNS) + "\n")
-        trainer = cls(s, Learner(net, replay), state, log)
+        trainer = cls(s, learner, state, log)
         trainer.evaluate()
         return trainer
 
@@ -436,8 +445,12 @@ class Trainer:
         s = Setup.build(cfg, log)
         st, state = _load_state(s.files.state, cfg)
         step = st["step"]
-        learner = Learner(_load_net(s, step), _load_replay(s, step, st["replay_saved"], log))
-        s.team.reset(state.episode.seed)  # the episode in flight: same env seed, same actions
+        net = _load_net(s, step)
+        learner = Learner(net, _load_replay(s, step, st["replay_saved"], log),
+                          [agent_streams(cfg.seed, i)[0] for i in net.agents])
+        learner.restore_rngs(st["explore_rngs"], s.files.state)  # where the run left them
+        # the episode in flight: same env episode, start cells and actions
+        s.team.reset(state.episode.start_cells, state.episodes)
         for actions in state.episode.actions:
             s.team.step(np.asarray(actions, np.int64))
         if _fingerprint(s.team.obs, s.team.mask) != st["fingerprint"]:
@@ -462,8 +475,7 @@ class Trainer:
         stats of the C51 update it triggered, or None."""
         team, st = self.setup.team, self.state
         obs, mask, live = team.obs.copy(), team.mask.copy(), team.live()
-        actions, st.tally.epsilon = self.learner.act(obs, mask, st.explore_rng)
-        actions[~live] = team.land
+        actions, st.tally.epsilon = self.learner.act(obs, mask, live)  # landed rows: land
         rewards, dones, truncated, info = team.step(actions)
         update = self.learner.observe(obs, actions, rewards, team.obs, team.mask, dones, truncated)
         if update is not None:
@@ -475,8 +487,8 @@ class Trainer:
         if not team.env.agents:  # every drone landed: next episode, new random start cells
             st.episodes += 1
             st.tally.add_episode(st.episode, float(info["mae_analysis"]))
-            st.episode = Episode.start(st.episode_rng, len(st.episode.returns))
-            team.reset(st.episode.seed)
+            st.episode = Episode.start(st.episode_rng, team.env.grid.n, len(team.agents))
+            team.reset(st.episode.start_cells, st.episodes)
         return update
 
     def evaluate(self, final: bool = False) -> dict[str, float]:
@@ -508,7 +520,7 @@ class Trainer:
                  "config": self.cfg.to_dict(), "replay_saved": bool(self.cfg.save_replay),
                  "acc": dataclasses.asdict(st.tally), "episode": dataclasses.asdict(st.episode),
                  "episode_rng": st.episode_rng.bit_generator.state,
-                 "explore_rng": st.explore_rng.bit_generator.state,
+                 "explore_rngs": self.learner.rng_states(),
                  "fingerprint": _fingerprint(self.setup.team.obs, self.setup.team.mask)}
         write_atomic(self.files.state, json.dumps(state))
 
@@ -622,14 +634,13 @@ def _load_state(path: str, cfg: TrainConfig) -> tuple[dict[str, Any], LoopState]
     """The trainer state of a run to resume, checked against the config it is resumed with."""
     st = _read_state(path)
     try:
-        missing = {"step", "replay_saved", "fingerprint"} - set(st)
+        missing = {"step", "replay_saved", "fingerprint", "explore_rngs"} - set(st)
         if missing:
             raise KeyError(sorted(missing))
         saved = TrainConfig.from_dict(st["config"]).to_dict()
         state = LoopState(int(st["episodes"]), float(st["wall_time_s"]),
                           Episode(**st["episode"]), Tally(**st["acc"]),
-                          restore_rng(st["episode_rng"], path),
-                          restore_rng(st["explore_rng"], path))
+                          restore_rng(st["episode_rng"], path))
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: incomplete trainer state ({type(e).__name__}: {e})") from e
     now = cfg.to_dict()
@@ -658,8 +669,10 @@ def _load_replay(s: Setup, step: int, saved: bool, log: Callable[[str], None]
         log(f"[train] WARNING: no replay buffer in the checkpoint: resuming at step {step} "
             f"with an empty buffer (not an exact resume; updates pause for "
             f"{s.c51.learning_starts} steps)")
+        # new sampling streams, per agent (not an exact resume anyway)
         return MultiAgentReplayBuffer(n, d, a, s.c51.buffer_capacity,
-                                      rng=np.random.default_rng([s.cfg.seed, step]))
+                                      [np.random.default_rng([s.cfg.seed, step, i])
+                                       for i in range(n)])
     replay = MultiAgentReplayBuffer.load(s.files.replay, expect=dict(
         n_agents=n, obs_dim=d, n_actions=a, capacity=s.c51.buffer_capacity))
     if replay.total_added != step:

@@ -153,3 +153,13 @@ def support_for(mission: MissionConfig, x_b, resolution: float, gamma: float
     s = float(BlueParams(alpha=mission.alpha, delta=mission.delta).sigma(np.asarray(x_b)).mean())
     lo = -2.0 * s if mission.bias == "none" else -s
     return lo, 2.0 * s, f"DA: [{lo / s:g}, 2] x mean(sigma_b) = {s:.4g} ppm"
+
+
+def c51_config(cfg: TrainConfig, x_b, resolution: float) -> tuple[C51Config, str]:
+    """The learners' C51Config: the preset's overrides, with the support of `support_for`
+    unless v_min / v_max are given; and the rule that set the support."""
+    base = C51Config(**cfg.c51)
+    if "v_min" in cfg.c51 or "v_max" in cfg.c51:
+        return base, "given"
+    lo, hi, rule = support_for(cfg.mission, x_b, resolution, base.gamma)
+    return base.replace(v_min=lo, v_max=hi), rule

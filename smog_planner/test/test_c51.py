@@ -14,16 +14,21 @@ from smog_planner.c51 import (
     BatchedC51,
     C51Config,
     CheckpointError,
+    agent_init_seed,
     categorical_projection,
     linear_epsilon,
     support_bounds,
 )
-from smog_planner.learner import Learner
 from smog_planner.replay import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
 
 N, D, A = 3, 7, 5  # small shapes keep the tests fast
+
+
+def gens(seed, n=N):
+    """One Generator per agent."""
+    return [np.random.default_rng([seed, i]) for i in range(n)]
 
 
 def random_batch(rng, n=N, b=16, d=D, a=A, p_done=0.2, p_legal=0.7):
@@ -279,6 +284,23 @@ def test_target_fast_path_and_fallback_match_exact_softmax(dtype, shift, tol):
     assert torch.allclose(got.sum(-1), torch.ones(N, 6, dtype=dtype), atol=tol)
 
 
+def test_target_fallback_is_chosen_per_agent():
+    """Only the agent whose exp overflows takes the exact softmax; the others' rows are what
+    they compute alone (a 1-agent learner of the same weights)."""
+    m = BatchedC51(N, D, A, C51Config(hidden=(8,), n_atoms=11), seed=3)
+    with torch.no_grad():
+        m.target_params[-1].view(N, A, 11)[1, 2, :] += 120.0  # agent 1 overflows in float32
+    b = random_batch(np.random.default_rng(2), b=6)
+    args = [torch.tensor(b[k]) for k in ("rewards", "next_obs", "next_masks", "dones")]
+    got = m.target_distribution(*args)
+    assert torch.allclose(got, _exact_target(m, *args), atol=1e-6)
+    for j in range(N):
+        one = BatchedC51(1, D, A, m.config, agents=[j])
+        for dst, src in zip(one.target_params, m.target_params):
+            dst.copy_(src[j:j + 1])
+        assert torch.equal(one.target_distribution(*(t[j:j + 1] for t in args)), got[j:j + 1])
+
+
 # ---------------------------------------------------------------------------- acting
 def test_act_greedy_never_picks_illegal_and_matches_masked_argmax():
     m = BatchedC51(N, D, A, seed=2)
@@ -287,7 +309,7 @@ def test_act_greedy_never_picks_illegal_and_matches_masked_argmax():
         obs = rng.normal(size=(N, D)).astype(np.float32)
         masks = rng.random((N, A)) < 0.4
         masks[np.arange(N), rng.integers(0, A, N)] = True
-        acts = m.act(obs, masks, 0.0, rng)
+        acts = m.act(obs, masks, 0.0, gens(0))
         assert acts.shape == (N,) and acts.dtype == np.int64
         assert masks[np.arange(N), acts].all()
         q = np.where(masks, m.q_values(obs), -np.inf)
@@ -296,13 +318,13 @@ def test_act_greedy_never_picks_illegal_and_matches_masked_argmax():
 
 def test_act_explores_uniformly_over_legal_actions_only():
     m = BatchedC51(N, D, A, seed=2)
-    rng = np.random.default_rng(4)
     masks = np.zeros((N, A), bool)
     masks[:, [1, 3]] = True
     masks[2, 4] = True
     counts = np.zeros((N, A))
+    rngs = gens(4)
     for _ in range(600):
-        a = m.act(np.zeros((N, D)), masks, 1.0, rng)
+        a = m.act(np.zeros((N, D)), masks, 1.0, rngs)
         counts[np.arange(N), a] += 1
     assert counts[~masks].sum() == 0
     assert counts[0, 1] == pytest.approx(300, abs=60) and counts[2, 4] == pytest.approx(200, abs=50)
@@ -311,19 +333,70 @@ def test_act_explores_uniformly_over_legal_actions_only():
 def test_act_rng_use_is_reproducible_and_errors_are_clear():
     m = BatchedC51(N, D, A, seed=2)
     obs, masks = np.zeros((N, D)), np.ones((N, A), bool)
-    a1 = [m.act(obs, masks, 0.5, np.random.default_rng(7)) for _ in range(2)]
+    a1 = [m.act(obs, masks, 0.5, gens(7)) for _ in range(2)]
     assert np.array_equal(*a1)
     masks[1] = False
     with pytest.raises(ValueError, match="no legal action"):
-        m.act(obs, masks, 0.1, np.random.default_rng(0))
+        m.act(obs, masks, 0.1, gens(0))
     with pytest.raises(ValueError, match="masks"):
-        m.act(obs, np.ones((N, A + 1), bool), 0.1, np.random.default_rng(0))
+        m.act(obs, np.ones((N, A + 1), bool), 0.1, gens(0))
     with pytest.raises(ValueError, match="masks"):
-        m.act(obs, np.full((N, A), 3, np.int8), 0.1, np.random.default_rng(0))
+        m.act(obs, np.full((N, A), 3, np.int8), 0.1, gens(0))
     int_masks = np.ones((N, A), np.int8)  # the env's action_mask dtype
-    assert m.act(obs, int_masks, 0.0, np.random.default_rng(0)).shape == (N,)
+    assert m.act(obs, int_masks, 0.0, gens(0)).shape == (N,)
     with pytest.raises(ValueError, match="obs"):
-        m.act(np.zeros((N, D + 1)), np.ones((N, A), bool), 0.0, np.random.default_rng(0))
+        m.act(np.zeros((N, D + 1)), np.ones((N, A), bool), 0.0, gens(0))
+    with pytest.raises(ValueError, match="one Generator per agent"):
+        m.act(obs, int_masks, 0.1, gens(0, N - 1))
+    with pytest.raises(ValueError, match="live"):
+        m.act(obs, int_masks, 0.1, gens(0), live=np.ones(N, np.int8))
+
+
+def test_act_rows_not_live_land_without_drawing_and_masks_unchecked():
+    m = BatchedC51(N, D, A, seed=2)
+    rng = np.random.default_rng(8)
+    masks = np.ones((N, A), bool)
+    masks[1] = False  # a landed drone's row: no legal action needed
+    live = np.array([True, False, True])
+    for eps in (0.0, 0.5, 1.0):
+        rngs, ref = gens(9), gens(9)
+        obs = rng.normal(size=(N, D)).astype(np.float32)
+        acts = m.act(obs, masks, eps, rngs, live)
+        assert acts[1] == A - 1
+        # row 1's Generator is untouched; the live rows drew one uniform, and one integer
+        # exactly when they explored
+        assert rngs[1].bit_generator.state == ref[1].bit_generator.state
+        for j in (0, 2):
+            explored = ref[j].random() < eps
+            if explored:
+                assert acts[j] == ref[j].integers(A)
+            assert rngs[j].bit_generator.state == ref[j].bit_generator.state
+
+
+def test_each_row_acts_as_a_one_agent_learner_of_its_agent():
+    """Row j of BatchedC51(agents=(0, 1, 2)) starts with the weights of the 1-agent learner
+    of agent j and draws its exploration only from rngs[j]."""
+    team = BatchedC51(N, D, A, seed=5)
+    singles = [BatchedC51(1, D, A, seed=5, agents=[j]) for j in range(N)]
+    for j, one in enumerate(singles):
+        assert one.agents == (j,)
+        for p, q in zip(team.params + team.target_params, one.params + one.target_params):
+            assert torch.equal(p[j:j + 1], q)
+    rng = np.random.default_rng(10)
+    rngs, own = gens(11), gens(11)
+    for _ in range(40):
+        obs = rng.normal(size=(N, D)).astype(np.float32)
+        masks = rng.random((N, A)) < 0.5
+        masks[:, -1] = True
+        live = rng.random(N) < 0.8
+        acts = team.act(obs, masks, 0.3, rngs, live)
+        alone = [one.act(obs[j:j + 1], masks[j:j + 1], 0.3, [own[j]], live[j:j + 1])[0]
+                 for j, one in enumerate(singles)]
+        assert acts.tolist() == alone
+    with pytest.raises(ValueError, match="agents"):
+        BatchedC51(2, D, A, agents=[0])
+    with pytest.raises(ValueError, match="agents"):
+        BatchedC51(1, D, A, agents=[-1])
 
 
 # ------------------------------------------------------------------------ batching = independence
@@ -353,6 +426,10 @@ def test_initial_weights_differ_between_agents_and_follow_tf_agents_init():
     assert w0.abs().max().item() <= 2 * std / 0.87962566103423978 + 1e-6
     assert m.params[-2].abs().max().item() <= 0.03 and torch.all(m.params[-1] == -0.2)
     assert torch.equal(BatchedC51(4, 50, 10, seed=0).params[0], w0)  # seeded
+    assert not torch.equal(BatchedC51(4, 50, 10, seed=1).params[0], w0)
+    # row j is drawn from its agent's own generator, whatever the other rows
+    assert torch.equal(BatchedC51(2, 50, 10, seed=0, agents=[3, 1]).params[0][1], w0[1])
+    assert agent_init_seed(0, 1) != agent_init_seed(0, 2) and 0 <= agent_init_seed(7, 0) < 2**63
 
 
 def test_chosen_logits_path_equals_full_logits_path():
@@ -455,7 +532,7 @@ def test_update_rejects_bad_batches():
 
 
 def test_replay_batch_feeds_update():
-    rb = MultiAgentReplayBuffer(N, D, A, capacity=100, seed=0)
+    rb = MultiAgentReplayBuffer(N, D, A, 100, gens(0))
     rng = np.random.default_rng(1)
     for _ in range(40):
         masks = np.ones((N, A), bool)
@@ -468,52 +545,10 @@ def test_replay_batch_feeds_update():
 
 
 
-# ---------------------------------------------------------------------------- Learner schedule
-def _transition(rng):
-    masks = np.ones((N, A), bool)
-    return (rng.normal(size=(N, D)), rng.integers(0, A, N), rng.normal(size=N),
-            rng.normal(size=(N, D)), masks, rng.random() < 0.2)
-
-
-def test_learner_schedule_warm_up_train_every_and_target_updates():
-    cfg = C51Config(hidden=(16,), n_atoms=11, batch_size=8, learning_starts=5, train_every=2,
-                    target_update_period=2, epsilon_start=0.5, epsilon_end=0.1,
-                    epsilon_decay_steps=10)
-    lr = Learner(BatchedC51(N, D, A, cfg, seed=0), MultiAgentReplayBuffer(N, D, A, 100, seed=1))
-    rng = np.random.default_rng(2)
-    eps, updated, targets = [], [], []
-    for _ in range(12):
-        actions, e = lr.act(rng.normal(size=(N, D)), np.ones((N, A), bool), rng)
-        assert actions.shape == (N,)
-        eps.append(e)
-        u = lr.observe(*_transition(rng))
-        updated.append(u is not None)
-        if u is not None:
-            targets.append(u["target_updated"])
-    # epsilon 1 for the first learning_starts steps, then the config's schedule at that step
-    assert eps == [1.0] * 5 + [cfg.epsilon(s) for s in range(5, 12)]
-    # an update after steps 6, 8, 10, 12 (every train_every once 5 transitions are stored)
-    assert [i + 1 for i, u in enumerate(updated) if u] == [6, 8, 10, 12]
-    assert targets == [False, True, False, True] and lr.net.train_step == 4
-    assert lr.steps == lr.net.env_step == lr.replay.total_added == 12
-
-
-def test_learner_resumed_with_an_empty_buffer_pauses_updates():
-    cfg = C51Config(hidden=(16,), n_atoms=11, batch_size=8, learning_starts=3)
-    net = BatchedC51(N, D, A, cfg, seed=0)
-    net.env_step = 50  # as loaded from a checkpoint without its replay buffer
-    lr = Learner(net, MultiAgentReplayBuffer(N, D, A, 100, seed=1))
-    rng = np.random.default_rng(3)
-    assert lr.epsilon() == cfg.epsilon(50)  # no second warm-up of exploration
-    assert [lr.observe(*_transition(rng)) is None for _ in range(4)] == [True, True, False, False]
-    with pytest.raises(ValueError, match="replay buffer"):
-        Learner(net, MultiAgentReplayBuffer(N, D + 1, A, 10))
-
-
 # ---------------------------------------------------------------------------- checkpoints
-def make_trained(tmp_path=None, steps=4):
+def make_trained(tmp_path=None, steps=4, dtype=torch.float32):
     cfg = C51Config(hidden=(16, 8), n_atoms=11, lr=1e-3, gradient_clipping=1.0)
-    m = BatchedC51(N, D, A, cfg, seed=21)
+    m = BatchedC51(N, D, A, cfg, seed=21, dtype=dtype, agents=[4, 0, 7])
     rng = np.random.default_rng(22)
     for _ in range(steps):
         m.update(random_batch(rng))
@@ -529,6 +564,7 @@ def test_checkpoint_round_trip_is_bit_exact(tmp_path):
     assert not os.path.exists(path + ".tmp")
     m2 = BatchedC51.load(path)
     assert m2.config == m.config and (m2.n_agents, m2.obs_dim, m2.n_actions) == (N, D, A)
+    assert m2.agents == m.agents == (4, 0, 7)
     assert (m2.train_step, m2.env_step, m2.metadata) == (m.train_step, m.env_step, m.metadata)
     obs = rng.normal(size=(N, 5, D)).astype(np.float32)
     assert np.array_equal(m.q_values(obs), m2.q_values(obs))
@@ -540,6 +576,53 @@ def test_checkpoint_round_trip_is_bit_exact(tmp_path):
         assert o1["target_updated"] == o2["target_updated"]
     for p1, p2 in zip(m.params + m.target_params, m2.params + m2.target_params):
         assert torch.equal(p1, p2)
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 0.0), (torch.float32, 1e-6)])
+def test_checkpoint_rows_load_as_one_agent_learners(tmp_path, dtype, tol):
+    """load(agents=[j]): row j of a team's checkpoint as its own learner (a drone's node
+    starting online training from a shipped checkpoint), continuing as that row would."""
+    m, rng = make_trained(steps=5, dtype=dtype)  # mid target period, Adam moments non-zero
+    path = str(tmp_path / "c51.pt")
+    m.save(path)
+    obs = rng.normal(size=(N, 4, D)).astype(np.float32)
+    batch = random_batch(rng)
+    for j in range(N):
+        one = BatchedC51.load(path, agents=[j], n_agents=N, config=m.config)
+        assert (one.n_agents, one.agents, one.seed) == (1, (m.agents[j],), m.seed)
+        assert (one.train_step, one.env_step, one.metadata) == (m.train_step, m.env_step,
+                                                                m.metadata)
+        for p, q in zip(m.params + m.target_params, one.params + one.target_params):
+            assert torch.equal(p[j:j + 1], q)
+        for t in (False, True):
+            assert np.array_equal(m.q_values(obs, target=t)[j:j + 1],
+                                  one.q_values(obs[j:j + 1], target=t))
+        # one update: the 1-agent learner on row j's batch = row j of the team's update
+        team = BatchedC51.load(path)
+        mine = {k: v[j:j + 1] for k, v in batch.items()}
+        uo, ut = one.update(mine), team.update(batch)
+        assert uo["target_updated"] == ut["target_updated"]
+        assert np.allclose(uo["loss"], ut["loss"][j:j + 1], rtol=0, atol=tol)
+        for p, q in zip(team.params + team.target_params, one.params + one.target_params):
+            assert torch.allclose(p[j:j + 1], q, rtol=0, atol=tol), float((p[j] - q[0]).abs().max())
+    two = BatchedC51.load(path, agents=[2, 0])
+    assert two.agents == (7, 4) and torch.equal(two.params[0], m.params[0][[2, 0]])
+    for rows in ([3], [0, 0], []):
+        with pytest.raises(CheckpointError, match="cannot select rows"):
+            BatchedC51.load(path, agents=rows)
+
+
+def test_checkpoint_without_agent_indices_loads_as_agents_0_to_n(tmp_path):
+    m, _ = make_trained(steps=1)
+    state = m.state_dict()
+    del state["agents"]
+    group = state["optimizer"]["param_groups"][0]
+    group["fused"], group["foreach"] = True, None  # as saved before CPU used foreach Adam
+    _resave(str(tmp_path / "old.pt"), state)
+    old = BatchedC51.load(str(tmp_path / "old.pt"))
+    assert old.agents == (0, 1, 2)
+    assert torch.equal(old.params[0], m.params[0])
+    assert old.optimizer.param_groups[0]["foreach"] and not old.optimizer.param_groups[0]["fused"]
 
 
 def test_checkpoint_expectations_and_config_mismatch(tmp_path):
@@ -620,7 +703,7 @@ def test_learns_two_agent_chain_with_masks():
     n, a = 2, 3
     cfg = C51Config(hidden=(32, 32), n_atoms=21, v_min=-1.0, v_max=2.0, lr=3e-3, batch_size=64)
     m = BatchedC51(n, 5, a, cfg, seed=0)
-    rb = MultiAgentReplayBuffer(n, 5, a, capacity=5000, seed=1)
+    rb = MultiAgentReplayBuffer(n, 5, a, 5000, gens(1, n))
     rng = np.random.default_rng(2)
     eye = np.eye(3, dtype=np.float32)
 
@@ -646,7 +729,7 @@ def test_learns_two_agent_chain_with_masks():
     assert q0[0, 0] == pytest.approx(0.99 * 1.0, abs=0.15)
     assert q0[1, 1] == pytest.approx(0.99 * 0.8, abs=0.15)
     sb = obs(2)
-    acts = m.act(sb, np.array([legal[2]] * n), 0.0, rng)
+    acts = m.act(sb, np.array([legal[2]] * n), 0.0, gens(3, n))
     assert acts.tolist() == [2, 1]
 
 
@@ -670,4 +753,4 @@ def test_cuda_matches_cpu_and_checkpoints_cross_devices(tmp_path):
     again = BatchedC51.load(path, device="cuda")
     assert np.array_equal(again.q_values(obs), gpu.q_values(obs))
     masks = np.ones((N, A), bool)
-    assert gpu.act(obs, masks, 0.0, rng).shape == (N,)
+    assert gpu.act(obs, masks, 0.0, gens(0)).shape == (N,)

@@ -11,6 +11,14 @@ from smog_planner.replay import BATCH_KEYS, CheckpointError, MultiAgentReplayBuf
 N, D, A = 3, 4, 6
 
 
+def rngs(seed=0, n=N):
+    return [np.random.default_rng([seed, i]) for i in range(n)]
+
+
+def make(capacity, seed=0):
+    return MultiAgentReplayBuffer(N, D, A, capacity, rngs(seed))
+
+
 def transition(t, n=N, d=D, a=A, done=False):
     """A transition whose every field encodes its index t (to check row integrity)."""
     obs = np.full((n, d), t, np.float32) + np.arange(n)[:, None] * 1000
@@ -26,7 +34,7 @@ def fill(buf, ts):
 
 
 def test_shapes_dtypes_and_agent_major_layout():
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=50, seed=0)
+    buf = make(50, 0)
     fill(buf, range(20))
     assert len(buf) == 20 and not buf.full and buf.total_added == 20
     b = buf.sample(32)
@@ -38,9 +46,8 @@ def test_shapes_dtypes_and_agent_major_layout():
     assert b["next_masks"].shape == (N, 32, A) and b["next_masks"].dtype == np.bool_
     assert b["dones"].dtype == np.bool_ and b["truncated"].dtype == np.bool_
     # every field of one sampled row comes from the same stored transition, per agent
-    t = b["obs"][0, :, 0].astype(int)
     for i in range(N):
-        assert np.array_equal(b["obs"][i, :, 0], t + 1000 * i)
+        t = b["obs"][i, :, 0].astype(int) - 1000 * i
         assert np.array_equal(b["next_obs"][i, :, 1], t + 1000 * i + 0.25)
         assert np.array_equal(b["actions"][i], t % A)
         assert np.allclose(b["rewards"][i], i + 0.5 * t)   # each agent its own reward column
@@ -49,7 +56,7 @@ def test_shapes_dtypes_and_agent_major_layout():
 
 
 def test_ring_overwrites_oldest():
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=5, seed=0)
+    buf = make(5, 0)
     fill(buf, range(7))
     assert len(buf) == 5 and buf.full and buf.total_added == 7
     stored = sorted(buf.get("obs")[0, :, 0].astype(int).tolist())
@@ -61,8 +68,8 @@ def test_ring_overwrites_oldest():
 
 
 def test_add_batch_matches_repeated_add_and_handles_more_than_capacity():
-    a = MultiAgentReplayBuffer(N, D, A, capacity=8, seed=1)
-    b = MultiAgentReplayBuffer(N, D, A, capacity=8, seed=1)
+    a = make(8, 1)
+    b = make(8, 1)
     ts = list(range(11))
     fill(a, ts)
     trs = [transition(t, done=(t % 5 == 4)) for t in ts]
@@ -76,7 +83,7 @@ def test_add_batch_matches_repeated_add_and_handles_more_than_capacity():
 
 
 def test_integer_masks_from_the_env_are_accepted():
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=4)
+    buf = make(4)
     tr = transition(1)
     buf.add(**{**tr, "next_masks": tr["next_masks"].astype(np.int8)})
     assert buf.get("next_masks").dtype == np.bool_
@@ -84,7 +91,7 @@ def test_integer_masks_from_the_env_are_accepted():
 
 
 def test_done_scalar_per_agent_and_truncated():
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=10, seed=0)
+    buf = make(10, 0)
     tr = transition(0)
     buf.add(**{**tr, "done": True})
     buf.add(**{**tr, "done": np.array([True, False, True])}, truncated=True)
@@ -108,7 +115,7 @@ def test_done_scalar_per_agent_and_truncated():
     ("done", 2, "boolean"),
 ])
 def test_bad_inputs_are_refused_and_leave_the_buffer_unchanged(field, value, msg):
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=10, seed=0)
+    buf = make(10, 0)
     fill(buf, range(3))
     before = {k: buf.get(k).copy() for k in BATCH_KEYS}
     with pytest.raises(ValueError, match=msg):
@@ -120,10 +127,12 @@ def test_bad_inputs_are_refused_and_leave_the_buffer_unchanged(field, value, msg
 
 def test_constructor_and_sample_errors():
     with pytest.raises(ValueError):
-        MultiAgentReplayBuffer(0, D, A)
+        MultiAgentReplayBuffer(0, D, A, 4, [])
     with pytest.raises(ValueError):
-        MultiAgentReplayBuffer(N, D, A, capacity=0)
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=4)
+        make(0)
+    with pytest.raises(ValueError, match="one Generator per agent"):
+        MultiAgentReplayBuffer(N, D, A, 4, rngs(n=N - 1))
+    buf = make(4)
     with pytest.raises(ValueError, match="empty"):
         buf.sample(2)
     fill(buf, range(2))
@@ -133,22 +142,36 @@ def test_constructor_and_sample_errors():
 
 def test_sampling_is_seeded_and_uniform():
     def draws(seed):
-        buf = MultiAgentReplayBuffer(N, D, A, capacity=10, seed=seed)
+        buf = make(10, seed)
         fill(buf, range(10))
         return np.concatenate([buf.sample(100)["obs"][0, :, 0] for _ in range(50)]).astype(int)
     d1, d2 = draws(5), draws(5)
     assert np.array_equal(d1, d2) and not np.array_equal(d1, draws(6))
     counts = np.bincount(d1, minlength=10)
     assert counts.min() > 400 and counts.max() < 600  # 5000 draws over 10 slots
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=10, seed=0)
-    fill(buf, range(10))
-    ext = np.random.default_rng(3)
-    assert np.array_equal(buf.sample(7, rng=ext)["obs"],
-                          buf.sample(7, rng=np.random.default_rng(3))["obs"])
+
+
+def test_each_agent_samples_from_its_own_stream_as_a_one_agent_buffer():
+    """Row j of an N-agent buffer samples what a 1-agent buffer of agent j's rows with
+    agent j's Generator samples (a drone's learner in its own process)."""
+    buf = make(10, 4)
+    singles = [MultiAgentReplayBuffer(1, D, A, 10, [g]) for g in rngs(4)]
+    for t in range(13):
+        tr = transition(t, done=t % 5 == 4)
+        buf.add(**tr)
+        for j, one in enumerate(singles):
+            one.add(**{k: v[j:j + 1] if k != "done" else v for k, v in tr.items()})
+    for _ in range(5):
+        b = buf.sample(9)
+        for j, one in enumerate(singles):
+            bj = one.sample(9)
+            for k in BATCH_KEYS:
+                assert np.array_equal(b[k][j], bj[k][0]), k
+    assert not np.array_equal(b["obs"][0, :, 0], b["obs"][1, :, 0] - 1000)  # own indices
 
 
 def test_memory_accounting_and_paper_size():
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=123)
+    buf = make(123)
     assert buf.nbytes == MultiAgentReplayBuffer.bytes_needed(123, N, D, A)
     paper = MultiAgentReplayBuffer.bytes_needed(300_000, 3, 112, 101)
     assert 0.85e9 < paper < 0.95e9  # ~0.9 GB at the paper's capacity (documented)
@@ -157,7 +180,7 @@ def test_memory_accounting_and_paper_size():
 
 @pytest.mark.parametrize("n_added", [0, 3, 7, 12])
 def test_save_load_round_trip_continues_identically(tmp_path, n_added):
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=7, seed=9)
+    buf = make(7, 9)
     fill(buf, range(n_added))
     if n_added:
         buf.sample(5)  # advance the RNG before saving
@@ -178,7 +201,7 @@ def test_save_load_round_trip_continues_identically(tmp_path, n_added):
 
 
 def test_load_errors_are_clear(tmp_path):
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=20, seed=0)
+    buf = make(20, 0)
     fill(buf, range(15))
     path = str(tmp_path / "r.npz")
     buf.save(path)
@@ -226,17 +249,18 @@ def _rewrite(path, out, meta_changes=None, array_changes=None):
 
 
 def test_load_refuses_inconsistent_content(tmp_path):
-    buf = MultiAgentReplayBuffer(N, D, A, capacity=20, seed=0)
+    buf = make(20, 0)
     fill(buf, range(15))
     path = str(tmp_path / "r.npz")
     buf.save(path)
     cases = [
-        ({"version": 2}, None, "version 2"),
+        ({"version": 1}, None, "version 1"),
         ({"size": 30}, None, "inconsistent ring"),
         ({"ptr": 3}, None, "inconsistent ring"),
         ({"obs_dim": D + 1}, None, "array obs has shape"),
         (None, {"rewards": np.zeros((N, 15), np.float64)}, "dtype"),
-        ({"rng_state": {"bit_generator": "NoSuchBitGen"}}, None, "RNG"),
+        ({"rng_states": [{"bit_generator": "NoSuchBitGen"}] * N}, None, "RNG"),
+        ({"rng_states": [buf.rngs[0].bit_generator.state]}, None, "1 RNG states for 3"),
     ]
     for j, (meta, arrays, msg) in enumerate(cases):
         p = _rewrite(path, str(tmp_path / f"bad{j}.npz"), meta, arrays)

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from smog_assimilator.blue import BlueParams
-from smog_common.mission import MissionConfig
+from smog_common.mission import MissionConfig, random_start_cells
 from smog_planner.c51 import BatchedC51, CheckpointError, support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
@@ -101,7 +101,8 @@ def test_resume_continues_exactly(quick, tmp_path):
     rb = MultiAgentReplayBuffer.load(str(tmp_path / "part" / "replay.npz"))
     for k in ("obs", "actions", "rewards", "dones"):
         np.testing.assert_array_equal(ra.get(k), rb.get(k))
-    assert ra.rng.bit_generator.state == rb.rng.bit_generator.state
+    assert ([g.bit_generator.state for g in ra.rngs]
+            == [g.bit_generator.state for g in rb.rngs])
 
 
 
@@ -117,7 +118,8 @@ def test_trainer_driven_by_hand_matches_train(quick, tmp_path):
     r = Trainer.resume(part, log=lambda s: None)
     assert r.steps == r.start_step == 101 and r.learner.replay.size == 101
     assert r.state.episode == t.state.episode and r.state.tally == t.state.tally
-    assert r.state.explore_rng.bit_generator.state == t.state.explore_rng.bit_generator.state
+    assert r.learner.rng_states() == t.learner.rng_states()
+    assert r.setup.team.env.episode == t.setup.team.env.episode == t.state.episodes
     assert r.run()["step"] == 300
     a = BatchedC51.load(os.path.join(cfg.out, "checkpoint.pt"))
     b = BatchedC51.load(r.files.checkpoint)
@@ -139,6 +141,24 @@ def test_checkpoint_plays_through_make_policy(quick):
     # the checkpoint is the policy the last evaluation measured (eval seeds 0, 1)
     assert np.isclose(np.mean(maes[:2]), summary["final_eval_mae"], rtol=1e-5)
     assert pol.learner.metadata["mission"]["scheme"] == "difference"
+
+
+def test_training_episodes_are_the_assimilators(quick, tmp_path):
+    """Training episode k starts from the k-th draw of random_start_cells on
+    default_rng(mission seed), as the assimilator's Coordinator draws them, and is env
+    episode k (the drones' sensor noise)."""
+    cfg, _, _ = quick
+    t = Trainer.fresh(cfg.replace(out=str(tmp_path / "ep"), baselines=False), log=lambda s: None)
+    env, rng = t.setup.team.env, np.random.default_rng(cfg.mission.seed)
+    seen = 0
+    while seen < 3:
+        assert env.episode == t.state.episodes == seen
+        start = random_start_cells(rng, env.grid.n, cfg.mission.n_drones).tolist()
+        assert t.state.episode.start_cells == start
+        assert env.fleet.cells.tolist() == start and not t.state.episode.actions
+        while t.state.episodes == seen:
+            t.step()
+        seen += 1
 
 
 def test_landed_drones_store_absorbing_rows(quick):

@@ -1,0 +1,47 @@
+"""The learning curve of online training as the assimilator measures it (paper Fig. 3:
+mean final MAE(x_a) of the evaluation episodes vs training steps): curve.csv and curve.png."""
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+from smog_common.atomic import write_atomic
+
+from .schedule import EvalRow
+
+CURVE_COLUMNS = ('step', 'episodes', 'eval_mae_mean', 'eval_mae_std', 'eval_mae_background',
+                 'eval_mae_all', 'wall_time_s')
+
+
+def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float],
+                mae_background: float) -> tuple[str, str]:
+    """curve.csv (CURVE_COLUMNS; eval_mae_all: the episodes' MAEs, space separated) and
+    curve.png in folder; returns their paths."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    csv_path, png_path = os.path.join(folder, 'curve.csv'), os.path.join(folder, 'curve.png')
+    lines = [','.join(CURVE_COLUMNS)]
+    for r, wall in zip(rows, walls):
+        lines.append(f'{r.step},{r.episodes},{r.mean:.6g},{r.std:.6g},{mae_background:.6g},'
+                     f'{" ".join(f"{m:.6g}" for m in r.mae)},{wall:.1f}')
+    write_atomic(csv_path, '\n'.join(lines) + '\n')
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    s = [r.step for r in rows]
+    mu = [r.mean for r in rows]
+    sd = [r.std for r in rows]
+    ax.plot(s, mu, '-o', ms=3, label='greedy C51 (mean over evaluation episodes)')
+    ax.fill_between(s, [m - d for m, d in zip(mu, sd)], [m + d for m, d in zip(mu, sd)],
+                    alpha=0.25, label='± std')
+    ax.axhline(mae_background, color='k', ls='--', lw=1, label=f'MAE(x_b) = {mae_background:.3f}')
+    ax.set_xlabel('training step (slots)')
+    ax.set_ylabel('final MAE of x_a (ppm)')
+    ax.set_title('Online training over ROS 2: evaluation MAE', fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_atomic(png_path, lambda f: fig.savefig(f, dpi=110, format='png'))
+    plt.close(fig)
+    return csv_path, png_path

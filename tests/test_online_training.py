@@ -1,0 +1,130 @@
+"""Online training over ROS 2 (policy mode train) is the in-process trainer's computation:
+same actions for every drone, networks equal to 1e-5; its checkpoints fly mode greedy, and a
+killed policy node resumes from its last good checkpoint."""
+import os
+
+import numpy as np
+import pytest
+import torch
+from mission_harness import WATCH, Mission, Observer
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from smog_common.mission import MissionConfig
+from smog_msgs.msg import EpisodeStart, GlobalState, LearnerStatus, Waypoint
+from smog_planner.online import generations, load_generation
+from smog_planner.train import Trainer
+from smog_planner.train_config import preset
+
+N, SEED, BUDGET, STEPS = 3, 3, 500.0, 160
+
+
+def _watch(n):
+    topics = [('/smog/global_state', GlobalState), ('/smog/episode_start', EpisodeStart)]
+    topics += [(f'/drone_{i}/waypoint', Waypoint) for i in range(n)]
+    watched = [(t, kind, WATCH) for t, kind in topics]
+    status = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)  # volatile
+    return watched + [(f'/drone_{i}/learner', LearnerStatus, status) for i in range(n)]
+
+
+@pytest.fixture(scope='module')
+def online_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp('online')
+    observer = Observer(N, _watch(N), name='online_observer')
+    mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=STEPS,
+                      eval_every=100, eval_episodes=2, run_dir=str(run_dir), preset='quick',
+                      checkpoint_every=50)
+    try:
+        assert mission.wait(300) == 0, mission.output[-4000:]
+    finally:
+        mission.kill()
+        observer.close()
+    assert 'Traceback' not in mission.output, mission.output[-4000:]
+    return run_dir, observer, mission
+
+
+def _training_actions(observer):
+    """Per training episode (in order), per step, the joint action the drones flew."""
+    evaluation = {m.episode: m.evaluation for m in observer.get('/smog/episode_start')}
+    by_key = {}
+    for i in range(N):
+        for w in observer.get(f'/drone_{i}/waypoint'):
+            if not evaluation[w.episode]:
+                by_key.setdefault((w.episode, w.step), {})[i] = 100 if w.land else w.cell
+    return evaluation, by_key
+
+
+def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_path):
+    run_dir, observer, _ = online_run
+    evaluation, flown = _training_actions(observer)
+    episodes = sorted(evaluation)
+    assert [evaluation[e] for e in episodes[:3]] == [True, True, False]  # untrained first
+    training = [e for e in episodes if not evaluation[e]]
+
+    ros_nets = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].net
+                for i in range(N)]
+    total = ros_nets[0].env_step
+    assert total >= STEPS and all(n.env_step == total for n in ros_nets)
+
+    cfg = preset('quick', mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=SEED),
+                 seed=SEED, eval_every=100, eval_episodes=2, out=str(tmp_path / 'offline'),
+                 baselines=False, total_steps=total)
+    trainer = Trainer.fresh(cfg, log=lambda s: None)
+    acted = []
+    act = trainer.learner.act
+
+    def spy(obs, masks, live=None):
+        actions, eps = act(obs, masks, live)
+        acted.append({i: int(a) for i, a in enumerate(actions) if live[i]})
+        return actions, eps
+    trainer.learner.act = spy
+    t = 0
+    while trainer.steps < total:
+        episode = trainer.state.episodes
+        trainer.step()
+        # The action taken at state t of a training episode is its waypoint of step t + 1.
+        assert flown[(training[episode], t + 1)] == acted[-1], (episode, t)
+        t = 0 if trainer.state.episodes > episode else t + 1
+    assert t == 0  # the ROS run stops at the end of an episode: so has this one
+
+    offline = trainer.learner.net
+    for i, net in enumerate(ros_nets):
+        assert net.train_step == offline.train_step > 0
+        for ours, theirs in zip(net.params, offline.params):
+            torch.testing.assert_close(ours[0], theirs[i], rtol=0, atol=1e-5)
+
+
+def test_checkpoints_fly_greedy_and_status_is_published(online_run):
+    run_dir, observer, _ = online_run
+    for i in range(N):
+        status = observer.get(f'/drone_{i}/learner')
+        assert status and status[-1].env_step >= STEPS and status[-1].train_step > 0
+        assert np.isfinite(status[-1].loss)
+        assert len(generations(str(run_dir / f'drone_{i}'))) == 2   # the two newest kept
+        assert os.listdir(run_dir / 'tb' / f'drone_{i}')              # TensorBoard events
+    rows = (run_dir / 'curve.csv').read_text().splitlines()
+    assert rows[0].startswith('step,episodes,eval_mae_mean') and len(rows) >= 3
+    assert (run_dir / 'curve.png').stat().st_size > 10_000
+
+
+def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
+    run_dir, _, _ = online_run
+    before = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].steps
+              for i in range(N)]
+    again = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
+                    run_dir=str(run_dir), preset='quick', checkpoint_every=1000)
+    try:
+        assert again.wait(300) == 0, again.output[-4000:]
+    finally:
+        again.kill()
+    assert sum('resuming online training from' in line for line in again.lines) == N
+    after = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].steps
+             for i in range(N)]
+    assert all(a >= b + 30 for a, b in zip(after, before)), (before, after)
+
+    greedy = Mission(n_drones=N, mode='greedy', checkpoint=str(run_dir), budget=BUDGET,
+                     episodes=1)
+    try:
+        assert greedy.wait(120) == 0, greedy.output[-4000:]
+    finally:
+        greedy.kill()
+    assert 'Traceback' not in greedy.output, greedy.output[-4000:]
