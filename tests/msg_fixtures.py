@@ -10,6 +10,7 @@ from smog_msgs.msg import (
     DroneStatus,
     EpisodeStart,
     GlobalState,
+    LearnerStatus,
     Observation,
     PollutionMap,
     RewardSplit,
@@ -53,7 +54,12 @@ def build_messages():
                                     team_reward=-0.75, drone_ids=ids,
                                     rewards=[-0.5, -0.25, 0.0]),
         'episode_start': EpisodeStart(header=_header(15), episode=5, drone_ids=ids,
-                                      start_cells=[0, 45, 99], budgets=[2000.0, 3000.0, 4000.0]),
+                                      start_cells=[0, 45, 99], budgets=[2000.0, 3000.0, 4000.0],
+                                      evaluation=True),
+        'learner_status': LearnerStatus(
+            header=_header(17), drone_id='drone_2', episode=6, step=11, env_step=2 ** 40 + 3,
+            train_step=12345, epsilon=0.1, loss=2.5, last_return=-0.125,
+            checkpoint='runs/online/drone_2/step_000002000'),
         'drone_status': DroneStatus(
             header=_header(16), drone_id='drone_0', link_state=DroneStatus.LINK_DEGRADED,
             seconds_since_heartbeat=1.5, flight_mode='GUIDED', armed=True,

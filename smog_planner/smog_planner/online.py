@@ -78,10 +78,6 @@ class OnlineLearner:
         self.checkpoint = ''          # the latest generation written or resumed from
         self.saved_at = learner.steps
 
-    @property
-    def agent(self) -> int:
-        return self.learner.net.agents[0]
-
     # ---------------------------------------------------------------- slots
     def slot(self, episode: int, step: int, evaluation: bool, obs: np.ndarray,
              mask: np.ndarray, active: bool, reward: Optional[float], done: bool

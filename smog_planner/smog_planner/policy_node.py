@@ -51,7 +51,7 @@ class PolicyNode(Node):
         self.online = None
         self.rewards: dict[tuple[int, int], float] = {}  # (episode, step) -> own reward
         self.evaluation: dict[int, bool] = {}            # episode -> evaluation?
-        self.pending: dict[tuple[int, int], GlobalState] = {}
+        self.pending: dict[tuple[int, int], tuple] = {}  # states awaiting their reward
         self.x_b = None
         self.waiting = None  # a state that arrived before the background greedy_variance needs
         self.episode = -1
@@ -174,6 +174,7 @@ class PolicyNode(Node):
         import torch
 
         from .c51 import BatchedC51
+        from .checkpoint import CheckpointError
         from .learner import Learner, agent_streams
         from .online import OnlineLearner, resume
         from .replay import MultiAgentReplayBuffer
@@ -190,7 +191,11 @@ class PolicyNode(Node):
             log.info(f'{self.drone_id}: resuming online training from {gen} '
                      f'(step {learner.steps})')
         elif p.init_checkpoint:
-            net = BatchedC51.load(p.init_checkpoint, device=p.device, agents=[i])
+            try:
+                net = BatchedC51.load(p.init_checkpoint, device=p.device, agents=[i])
+            except CheckpointError as e:  # not a state's fault: the node cannot train
+                log.fatal(f'{self.drone_id}: init_checkpoint refused: {e}')
+                raise SystemExit(1) from None
             explore, replay_rng = agent_streams(p.seed, i)
             replay = MultiAgentReplayBuffer(1, net.obs_dim, net.n_actions,
                                             net.config.buffer_capacity, rngs=[replay_rng])
