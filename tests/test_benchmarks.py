@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
     ('smog_assimilator/benchmarks/bench_blue.py', 'faster than sklearn'),
     ('smog_planner/benchmarks/bench_train.py', 'updates/s'),
     ('smog_bringup/benchmarks/bench_ros.py', 'slots/s'),
+    ('smog_bringup/benchmarks/bench_online.py', 'online training: '),
 ])
 def test_quick_benchmark_runs(script, expect):
     r = subprocess.run([sys.executable, str(ROOT / script), '--quick'], capture_output=True,

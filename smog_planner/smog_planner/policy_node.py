@@ -64,6 +64,13 @@ class PolicyNode(Node):
         self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS)
         self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background, qos.LATEST)
         if self.training:
+            # torch, its optimisers (torch._dynamo, on first use) and TensorBoard take seconds
+            # to load: now, while the fleet gathers, not in the first slot.
+            import torch
+            import torch.utils.tensorboard  # noqa: F401
+
+            from . import online  # noqa: F401
+            torch.optim.Adam([torch.zeros(1, requires_grad=True)])
             self.create_subscription(RewardSplit, topics.REWARDS, self.on_rewards, qos.EVENTS)
             self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start,
                                      qos.LATEST)
