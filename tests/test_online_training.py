@@ -128,3 +128,25 @@ def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
     finally:
         greedy.kill()
     assert 'Traceback' not in greedy.output, greedy.output[-4000:]
+
+
+def test_online_training_starts_from_a_shipped_checkpoint_on_a_changed_plume(tmp_path):
+    from smog_planner.c51 import BatchedC51
+    from smog_planner.env import SmogParallelEnv
+    env = SmogParallelEnv(n_drones=N)
+    shipped = tmp_path / 'shipped.pt'
+    net = BatchedC51(N, env.observation_space('drone_0')['observation'].shape[0], env.n_actions,
+                     seed=11)
+    net.env_step = 500
+    net.save(shipped)
+    mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
+                      run_dir=str(tmp_path / 'run'), init_checkpoint=str(shipped),
+                      scenario='fft07:wind_from=300')
+    try:
+        assert mission.wait(300) == 0, mission.output[-4000:]
+    finally:
+        mission.kill()
+    assert sum(f'online training from {shipped} (row' in line for line in mission.lines) == N
+    for i in range(N):
+        learner, _ = load_generation(generations(str(tmp_path / 'run' / f'drone_{i}'))[0])
+        assert learner.steps >= 530 and learner.net.agents == (i,)

@@ -79,6 +79,10 @@ launch:
     default: '[-35.363261,149.16523,584.0]'
     description: 'vehicle:=sitl: the map''s SW corner [lat,lon,alt] shared by every bridge; drone i starts at the centre of cell i'
 - arg:
+    name: scenario
+    default: ''
+    description: "The truth field: '' = the FFT07 trial-28 surrogate, 'fft07:wind_from=DEG' = it under another wind, else a field file (assimilator and simulated sensors)"
+- arg:
     name: steps
     default: '0'
     description: 'Stop once this many training slots are done (0: stop after episodes)'
@@ -130,6 +134,7 @@ launch:
     - {name: eval_every, value: $(var eval_every)}
     - {name: eval_episodes, value: $(var eval_episodes)}
     - {name: run_dir, value: "'$(var run_dir)'"}
+    - {name: scenario, value: "'$(var scenario)'"}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
     - {name: viewers, value: $(var viewers)}
@@ -164,6 +169,7 @@ launch:
         - from: $(find-pkg-share smog_bringup)/config/drone.yaml
         - {name: drone_id, value: $(var drone_id)}
         - {name: time_scale, value: "$(eval 'float($(var time_scale))')"}
+        - {name: scenario, value: "'$(var scenario)'"}
         - {name: seed, value: $(var seed)}
     - executable: &sitl
         if: "$(eval '\"$(var vehicle)\" == \"sitl\"')"
@@ -187,6 +193,7 @@ launch:
         - {name: connection, value: "tcp:127.0.0.1:$(eval '5760 + 10 * ($(var sitl_instance_base) + $(var drone_index))')"}
         - {name: altitude_m, value: "$(eval '10.0 + 3.0 * $(var drone_index)')"}  # apart in height
         - {name: map_origin, value: $(var map_origin)}
+        - {name: scenario, value: "'$(var scenario)'"}
         - {name: seed, value: $(var seed)}
     - node: &policy
         pkg: smog_planner

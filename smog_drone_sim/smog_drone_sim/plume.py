@@ -9,6 +9,7 @@ trial (or any other field) load it with `load_field` (formats: scenarios/README.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -239,11 +240,16 @@ FFT07_SURROGATE_STABILITY = Stability('D', sigma_y0=3.0, sigma_z0=3.0)
 FFT07_TARGETS = {'max': 300.0, 'std': 34.0, 'mean': 14.0}
 
 
-def fft07_surrogate() -> Scenario:
-    """Default scenario: deterministic three-source plume standing in for FFT07 trial 28."""
+def fft07_surrogate(wind_from_deg: float | None = None) -> Scenario:
+    """Default scenario: deterministic three-source plume standing in for FFT07 trial 28;
+    wind_from_deg: the same releases under a turned wind (a changed plume)."""
+    wind = FFT07_SURROGATE_WIND if wind_from_deg is None else \
+        dataclasses.replace(FFT07_SURROGATE_WIND, direction_deg=float(wind_from_deg))
+    name = 'fft07-trial28-surrogate' + ('' if wind_from_deg is None else
+                                        f'-wind{float(wind_from_deg):g}')
     sc = plume_scenario(
-        Grid(10, 10, 50.0), FFT07_SURROGATE_SOURCES, FFT07_SURROGATE_WIND,
-        FFT07_SURROGATE_STABILITY, receptor_height=2.0, name='fft07-trial28-surrogate',
+        Grid(10, 10, 50.0), FFT07_SURROGATE_SOURCES, wind,
+        FFT07_SURROGATE_STABILITY, receptor_height=2.0, name=name,
         metadata={'note': 'Gaussian-plume surrogate calibrated to the paper\'s description of '
                           'FFT07 trial 28; not the trial data',
                   'targets': dict(FFT07_TARGETS), 'decimals': 3})
@@ -454,5 +460,16 @@ def save_field(path, scenario: Scenario) -> Path:
 
 
 def scenario_from(spec: str) -> Scenario:
-    """A node's `scenario` parameter: '' or 'fft07' for the default surrogate, else a field file."""
-    return fft07_surrogate() if spec in ('', 'fft07') else load_field(spec)
+    """A node's `scenario` parameter: '' or 'fft07' for the default surrogate,
+    'fft07:wind_from=DEG' for it under another wind direction, else a field file."""
+    if spec in ('', 'fft07'):
+        return fft07_surrogate()
+    if spec.startswith('fft07:'):
+        key, _, value = spec[len('fft07:'):].partition('=')
+        try:
+            if key != 'wind_from':
+                raise ValueError(f'unknown setting {key!r}')
+            return fft07_surrogate(float(value))
+        except ValueError as e:
+            raise ValueError(f"scenario {spec!r}: {e} (expected 'fft07:wind_from=DEG')") from None
+    return load_field(spec)

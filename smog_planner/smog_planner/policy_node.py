@@ -180,11 +180,9 @@ class PolicyNode(Node):
     def make_learner(self, view, grid, i: int):
         import torch
 
-        from .c51 import BatchedC51
         from .checkpoint import CheckpointError
-        from .learner import Learner, agent_streams
+        from .learner import Learner
         from .online import OnlineLearner, resume
-        from .replay import MultiAgentReplayBuffer
         from .train_config import c51_config, preset
         p, log = self.params, self.get_logger()
         torch.set_num_threads(p.threads)
@@ -199,14 +197,10 @@ class PolicyNode(Node):
                      f'(step {learner.steps})')
         elif p.init_checkpoint:
             try:
-                net = BatchedC51.load(p.init_checkpoint, device=p.device, agents=[i])
+                learner = Learner.from_checkpoint(p.init_checkpoint, p.seed, [i], p.device)
             except CheckpointError as e:  # not a state's fault: the node cannot train
                 log.fatal(f'{self.drone_id}: init_checkpoint refused: {e}')
                 raise SystemExit(1) from None
-            explore, replay_rng = agent_streams(p.seed, i)
-            replay = MultiAgentReplayBuffer(1, net.obs_dim, net.n_actions,
-                                            net.config.buffer_capacity, rngs=[replay_rng])
-            learner = Learner(net, replay, [explore])
             log.info(f'{self.drone_id}: online training from {p.init_checkpoint} (row {i}, '
                      f'step {learner.steps})')
         else:

@@ -101,6 +101,7 @@ import numpy as np
 import torch
 
 from smog_common.mission import random_start_cells
+from smog_drone_sim.plume import scenario_from
 
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
@@ -363,7 +364,8 @@ class Setup:
         t_start = time.perf_counter()
         os.makedirs(cfg.out, exist_ok=True)
         torch.set_num_threads(int(cfg.threads))
-        env, eval_env = SmogParallelEnv(cfg.mission), SmogParallelEnv(cfg.mission)
+        scenario = scenario_from(cfg.scenario)
+        env, eval_env = (SmogParallelEnv(cfg.mission, scenario) for _ in range(2))
         c51, rule = c51_config(cfg, env.x_b, env.grid.resolution)
         seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
         s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start)
@@ -427,7 +429,14 @@ class Trainer:
                 os.remove(p)
         s = Setup.build(cfg, log)
         (n, d, a), c51 = s.dims, s.c51
-        learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
+        if cfg.init_checkpoint:
+            learner = Learner.from_checkpoint(cfg.init_checkpoint, cfg.seed, range(n), cfg.device)
+            if (learner.net.obs_dim, learner.net.n_actions) != (d, a):
+                raise CheckpointError(f"{cfg.init_checkpoint}: (obs_dim, n_actions) "
+                                      f"{(learner.net.obs_dim, learner.net.n_actions)} is not "
+                                      f"this mission's {(d, a)}")
+        else:
+            learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
         episode_rng = np.random.default_rng(cfg.mission.seed)  # the assimilator's stream
         state = LoopState(0, 0.0, Episode.start(episode_rng, s.team.env.grid.n, n), Tally(),
                           episode_rng)

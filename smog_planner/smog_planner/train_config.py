@@ -38,7 +38,10 @@ class TrainConfig:
     baselines: also evaluate random / lawnmower / greedy-variance navigation on the eval
       episodes once (baselines.json, lines in the plot).
     out, device ('cpu' | 'cuda'), threads (torch intra-op threads), seed (learner init,
-      replay sampling, episode start cells, exploration), preset (a label).
+      replay sampling, exploration), preset (a label).
+    scenario: the truth field (smog_drone_sim.plume.scenario_from: '' = the FFT07 surrogate).
+    init_checkpoint: start from this BatchedC51 checkpoint (its weights, optimiser and
+      counters; an empty replay buffer) instead of fresh weights.
     """
 
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -55,6 +58,8 @@ class TrainConfig:
     threads: int = 1
     seed: int = 0
     preset: str = "custom"
+    scenario: str = ""
+    init_checkpoint: str = ""
 
     def __post_init__(self):
         if isinstance(self.mission, dict):

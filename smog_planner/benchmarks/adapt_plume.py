@@ -1,0 +1,134 @@
+"""Adapting to a changed plume: online training from a checkpoint trained on the old plume,
+against training from scratch and against the frozen checkpoint, on the new plume.
+
+    python smog_planner/benchmarks/adapt_plume.py [--source-steps 20000] [--steps 4000]
+    python smog_planner/benchmarks/adapt_plume.py --quick     # CI size
+
+Old plume: the FFT07 surrogate (wind from 240 deg); new plume: the same releases under a
+wind from --wind (default 300 deg), background made from it as for any mission. The source
+checkpoint is trained here (quick preset, learner seed 0) unless --source FILE is given. On
+the new plume, per learner seed 1..--seeds: 'online' = online training from the source
+checkpoint (Learner.from_checkpoint: its weights and optimiser, an empty replay buffer),
+'scratch' = training from fresh weights, 'frozen' = the source checkpoint flown greedily
+(the online arm's step-0 evaluation). The in-process trainer is the same computation as
+policy mode train over ROS 2 (tests/test_online_training.py), so these curves are what a
+mission measures: `make mission ARGS="mode:=train scenario:=fft07:wind_from=300
+init_checkpoint:=FILE ..."`. Writes adapt.csv, adapt.md and adapt.png in --out.
+"""
+import argparse
+import os
+import tempfile
+
+import numpy as np
+
+from smog_common.atomic import write_atomic
+from smog_common.mission import MissionConfig
+from smog_planner.c51 import BatchedC51
+from smog_planner.train import Trainer, read_metrics
+from smog_planner.train_config import preset
+
+N, BUDGET = 3, 500.0
+
+
+def run(out, steps, seed, every, episodes, scenario='', init=''):
+    """(steps of this run, eval MAE) of one training run; a run from a checkpoint goes on
+    counting from the checkpoint's steps, so its curve is shifted back to start at 0."""
+    start = BatchedC51.load(init).env_step if init else 0
+    cfg = preset('quick', mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=0),
+                 seed=seed, total_steps=start + steps, eval_every=every, eval_episodes=episodes,
+                 baselines=False, checkpoint_every=10 ** 9, out=out, scenario=scenario,
+                 init_checkpoint=init)
+    Trainer.fresh(cfg, overwrite=True, log=lambda s: None).run()
+    rows = read_metrics(os.path.join(out, 'metrics.csv'))
+    return (np.array([r['step'] for r in rows]) - start,
+            np.array([r['eval_mae_mean'] for r in rows]))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--source', default='', help='checkpoint trained on the old plume')
+    ap.add_argument('--source-steps', type=int, default=20000)
+    ap.add_argument('--steps', type=int, default=4000)
+    ap.add_argument('--eval-every', type=int, default=500)
+    ap.add_argument('--eval-episodes', type=int, default=10)
+    ap.add_argument('--seeds', type=int, default=3)
+    ap.add_argument('--wind', type=float, default=300.0)
+    ap.add_argument('--out', default='docs/results/adapt-plume')
+    ap.add_argument('--quick', action='store_true', help='tiny sizes (CI)')
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.source_steps, a.steps, a.eval_every, a.eval_episodes, a.seeds = 300, 200, 100, 2, 1
+    label = 'quick' if a.quick else 'full'
+    new = f'fft07:wind_from={a.wind:g}'
+    work = tempfile.mkdtemp(prefix='adapt_plume_')
+    os.makedirs(a.out, exist_ok=True)
+    source = a.source
+    if not source:
+        print(f'adapt_plume ({label}): training the source checkpoint on the old plume, '
+              f'{a.source_steps} steps ...', flush=True)
+        run(os.path.join(work, 'source'), a.source_steps, 0, a.source_steps, a.eval_episodes)
+        source = os.path.join(work, 'source', 'checkpoint.pt')
+    arms = {'online': [], 'scratch': []}
+    for seed in range(1, a.seeds + 1):
+        for arm in arms:
+            print(f'adapt_plume ({label}): {arm}, learner seed {seed} ...', flush=True)
+            arms[arm].append(run(os.path.join(work, f'{arm}{seed}'), a.steps, seed,
+                                 a.eval_every, a.eval_episodes, new,
+                                 source if arm == 'online' else ''))
+    steps = arms['scratch'][0][0]
+    curves = {arm: np.array([np.interp(steps, s, m) for s, m in runs])
+              for arm, runs in arms.items()}
+    frozen = curves['online'][:, 0]          # the source checkpoint, greedy, on the new plume
+    lines = ['step,online_mean,online_std,scratch_mean,scratch_std,frozen_mean']
+    for k, s in enumerate(steps):
+        lines.append(f'{s:.0f},{curves["online"][:, k].mean():.6g},'
+                     f'{curves["online"][:, k].std():.6g},{curves["scratch"][:, k].mean():.6g},'
+                     f'{curves["scratch"][:, k].std():.6g},{frozen.mean():.6g}')
+    write_atomic(os.path.join(a.out, 'adapt.csv'), '\n'.join(lines) + '\n')
+
+    def first_below(c, level):
+        hit = np.flatnonzero(c.mean(0) <= level)
+        return f'{steps[hit[0]]:.0f}' if hit.size else f'not within {steps[-1]:.0f}'
+    target = curves['scratch'].mean(0)[-1]
+    auc = {arm: float(np.trapezoid(c.mean(0), steps) / (steps[-1] - steps[0]))
+           for arm, c in curves.items()}
+    summary = (
+        f'# Adapting to a changed plume ({label})\n\n'
+        f'Old plume: FFT07 surrogate, wind from 240 deg; new: wind from {a.wind:g} deg. 3 drones, '
+        f'quick preset, {BUDGET:g} m. Source checkpoint: '
+        f'{a.source or f"trained here, {a.source_steps} steps on the old plume"}. '
+        f'Learner seeds 1..{a.seeds}; greedy evaluation on {a.eval_episodes} held-out episodes '
+        f'every {a.eval_every} steps; MAE(x_a) in ppm, mean +- std over seeds.\n\n'
+        f'| arm | step 0 | step {steps[len(steps) // 2]:.0f} | step {steps[-1]:.0f} | '
+        f'mean over the run | reaches scratch\'s final MAE at |\n|---|---|---|---|---|---|\n'
+        + ''.join(
+            f'| {arm} | {c[:, 0].mean():.4g} | {c[:, len(steps) // 2].mean():.4g} +- '
+            f'{c[:, len(steps) // 2].std():.2g} | {c[:, -1].mean():.4g} +- {c[:, -1].std():.2g} '
+            f'| {auc[arm]:.4g} | {first_below(c, target)} |\n' for arm, c in curves.items())
+        + f'| frozen | {frozen.mean():.4g} | {frozen.mean():.4g} | {frozen.mean():.4g} | '
+          f'{frozen.mean():.4g} | - |\n\n'
+        f'Command: `python smog_planner/benchmarks/adapt_plume.py'
+        f'{" --quick" if a.quick else ""}`\n')
+    write_atomic(os.path.join(a.out, 'adapt.md'), summary)
+
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for arm, c in curves.items():
+        mu, sd = c.mean(0), c.std(0)
+        ax.plot(steps, mu, '-o', ms=3, label=f'{arm} (mean over {a.seeds} seeds)')
+        ax.fill_between(steps, mu - sd, mu + sd, alpha=0.2)
+    ax.axhline(frozen.mean(), color='k', ls=':', label='frozen source checkpoint')
+    ax.set_xlabel('training steps on the new plume')
+    ax.set_ylabel('eval MAE(x_a) (ppm)')
+    ax.set_title(f'Adapting to a wind turned 240 -> {a.wind:g} deg ({label})', fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_atomic(os.path.join(a.out, 'adapt.png'), lambda f: fig.savefig(f, dpi=110, format='png'))
+    print(summary)
+
+
+if __name__ == '__main__':
+    main()
