@@ -227,3 +227,25 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
         assert any(who in line and 'refused' in line for line in out.splitlines()), who
     states = [s for s in observer.get('/smog/global_state') if s.step != 99]
     assert [s.step for s in states] == list(range(len(states))) and states[-1].done
+
+
+def test_the_plume_changes_between_episodes(observer):
+    from smog_drone_sim.plume import scenario_from
+    changed = 'fft07:wind_from=300'
+    mission = Mission(n_drones=N, mode='lawnmower', episodes=2, seed=1,
+                      next_scenario=changed, switch_episode=1)
+    try:
+        assert mission.wait(120) == 0, mission.output[-4000:]
+    finally:
+        mission.kill()
+    assert any(f"episode 1: scenario '{changed}'" in line for line in mission.lines)
+    truth = {0: scenario_from('').truth, 1: scenario_from(changed).truth}
+    read, telling = {0: 0, 1: 0}, 0
+    for i in range(N):
+        for o in observer.get(f'/drone_{i}/observation'):
+            if np.isfinite(o.ppm):
+                assert o.ppm == pytest.approx(truth[o.episode][o.cell]), (o.episode, o.cell)
+                read[o.episode] += 1
+                telling += abs(truth[0][o.cell] - truth[1][o.cell]) > 1.0
+    assert read[0] > N and read[1] > N
+    assert telling > N  # readings where the two plumes differ: the check tells them apart

@@ -19,7 +19,7 @@ from smog_common import qos, topics
 from smog_common.atomic import write_atomic
 from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
-from smog_common.mission import drone_ids, fields_provider
+from smog_common.mission import drone_ids, fields_provider, scenario_of_episode
 from smog_common.params import declare
 from smog_common.spin import run
 from smog_msgs.msg import (
@@ -43,19 +43,10 @@ class AssimilatorNode(Node):
         super().__init__('assimilator')
         p = declare(self, AssimilatorParams)
         self.config = p.mission()
-        # x_b is a dispersion-model run; the provider (default: the simulator's) gives it and,
-        # in simulation, the truth.
-        fields = fields_provider(p.fields)(self.config, p.scenario, p.background)
-        self.grid, x_b = fields.grid, fields.x_b
-        assimilation_config = AssimilationConfig.from_mission(self.config)
-        # The truth, where the provider has one, also measures the maps (MAE, the curve).
-        truth = fields.truth
-        if assimilation_config.ground_truth and truth is None:
-            raise ValueError(f'scheme {self.config.scheme} needs the truth; fields provider '
-                             f"{p.fields!r} gives none")
+        self.switch = (p.scenario, p.next_scenario, p.switch_episode)
+        self.provider, self.scenario = p.fields, p.scenario
+        assimilation = self.assimilation_of(p.scenario, p.background)
         self.ids = drone_ids(self.config.n_drones)
-        assimilation = Assimilation(x_b, self.grid.coords, self.config.n_drones,
-                                    assimilation_config, truth=truth)
         start = None if p.start_cells == (-1,) else list(p.start_cells)
         self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
                                 start_cells=start, seed=p.seed, silence_s=p.silence_s)
@@ -83,7 +74,7 @@ class AssimilatorNode(Node):
                                      lambda m, d=drone: self.on_observation(m, d), qos.EVENTS)
             self.create_subscription(DroneStatus, f'/{drone}/{topics.DRONE_STATUS}',
                                      self.on_status, qos.STATUS)
-        self.background_pub.publish(map_msg(self.grid, x_b, self._stamp(), z=self.altitude))
+        self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(), z=self.altitude))
         self.create_timer(0.05, self.check_silence)
         self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
         self.finished = False
@@ -95,6 +86,22 @@ class AssimilatorNode(Node):
         self.startup_deadline = self._now() + p.startup_timeout_s
         self.started = False
         self.startup_timer = self.create_timer(0.05, self.try_start)
+
+    def assimilation_of(self, scenario: str, background: str) -> Assimilation:
+        """BLUE over the fields of a scenario: x_b is a dispersion-model run; the provider
+        (default: the simulator's) gives it and, in simulation, the truth."""
+        provider = self.provider
+        fields = fields_provider(provider)(self.config, scenario, background)
+        if getattr(self, 'grid', fields.grid) != fields.grid:
+            raise ValueError(f'scenario {scenario!r} is on another grid')
+        self.grid, self.x_b = fields.grid, fields.x_b
+        config = AssimilationConfig.from_mission(self.config)
+        # The truth, where the provider has one, also measures the maps (MAE, the curve).
+        if config.ground_truth and fields.truth is None:
+            raise ValueError(f'scheme {self.config.scheme} needs the truth; fields provider '
+                             f'{provider!r} gives none')
+        return Assimilation(fields.x_b, self.grid.coords, self.config.n_drones, config,
+                            truth=fields.truth)
 
     # -------------------------------------------------------------------- protocol
     def _stamp(self):
@@ -108,6 +115,13 @@ class AssimilatorNode(Node):
         if nxt is None:
             return self.finish()
         self.evaluating = nxt.evaluation
+        scenario = scenario_of_episode(self.core.episode + 1, *self.switch)
+        if scenario != self.scenario:  # the plume changed: new truth, new x_b, for everyone
+            self.core.assimilation = self.assimilation_of(scenario, '')
+            self.scenario = scenario
+            self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(),
+                                                z=self.altitude))
+            self.get_logger().info(f'episode {self.core.episode + 1}: scenario {scenario!r}')
         plan = self.core.begin_episode(self._now(), nxt.start_cells)
         m = EpisodeStart(episode=plan.episode, drone_ids=list(plan.drone_ids),
                          start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist(),

@@ -36,6 +36,9 @@ class AssimilatorParams:
                           'field file')
     background: str = param('', 'x_b: "" = made from the scenario (alpha, delta, bias, K, '
                             'seed), else a field file')
+    next_scenario: str = param('', 'a changed plume: from episode switch_episode on, the truth '
+                               'and the x_b made from it ("" = none)')
+    switch_episode: int = param(0, 'the first episode of next_scenario')
     alpha: float = param(_M.alpha, 'background-error slope: sigma = alpha x_b (BLUE and '
                          'generated backgrounds)')
     delta: float = param(_M.delta, '1/m, error correlation exp(-delta d): 0.50 between 50 m '

@@ -15,6 +15,8 @@ assimilator:
     fields: sim                # provider of x_b and the truth (entry point group smog.fields; sim = the simulator)
     scenario: ""               # truth field: "" = FFT07 trial-28 surrogate, else a CSV/npz field file
     background: ""             # x_b: "" = made from the scenario (alpha, delta, bias, K, seed), else a field file
+    next_scenario: ""          # a changed plume: from episode switch_episode on, the truth and the x_b made from it ("" = none)
+    switch_episode: 0          # the first episode of next_scenario
     alpha: 0.3                 # background-error slope: sigma = alpha x_b (BLUE and generated backgrounds)
     delta: 0.014               # 1/m, error correlation exp(-delta d): 0.50 between 50 m neighbours
     bias: over                 # the background's error sign the DA reward assumes: over, under, none

@@ -83,6 +83,14 @@ launch:
     default: ''
     description: "The truth field: '' = the FFT07 trial-28 surrogate, 'fft07:wind_from=DEG' = it under another wind, else a field file (assimilator and simulated sensors)"
 - arg:
+    name: next_scenario
+    default: ''
+    description: "A changed plume: the truth (and the x_b made from it) from episode switch_episode on ('' = none; same forms as scenario)"
+- arg:
+    name: switch_episode
+    default: '0'
+    description: The first episode of next_scenario
+- arg:
     name: steps
     default: '0'
     description: 'Stop once this many training slots are done (0: stop after episodes)'
@@ -135,6 +143,8 @@ launch:
     - {name: eval_episodes, value: $(var eval_episodes)}
     - {name: run_dir, value: "'$(var run_dir)'"}
     - {name: scenario, value: "'$(var scenario)'"}
+    - {name: next_scenario, value: "'$(var next_scenario)'"}
+    - {name: switch_episode, value: $(var switch_episode)}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
     - {name: viewers, value: $(var viewers)}
@@ -170,6 +180,8 @@ launch:
         - {name: drone_id, value: $(var drone_id)}
         - {name: time_scale, value: "$(eval 'float($(var time_scale))')"}
         - {name: scenario, value: "'$(var scenario)'"}
+        - {name: next_scenario, value: "'$(var next_scenario)'"}
+        - {name: switch_episode, value: $(var switch_episode)}
         - {name: seed, value: $(var seed)}
     - executable: &sitl
         if: "$(eval '\"$(var vehicle)\" == \"sitl\"')"

@@ -407,10 +407,11 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
         return merged
     assert params(specs[0]) == {'n_drones': 2, 'budgets': [2000.0], 'episodes': 1, 'seed': 7,
                                 'steps': 0, 'eval_every': 0, 'eval_episodes': 10,
-                                'run_dir': '', 'scenario': '', 'silence_s': 10.0, 'viewers': 0,
+                                'run_dir': '', 'scenario': '', 'next_scenario': '',
+                                'switch_episode': 0, 'silence_s': 10.0, 'viewers': 0,
                                 'alpha': 0.3, 'delta': 0.014}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'scenario': '',
-                                'seed': 7}
+                                'next_scenario': '', 'switch_episode': 0, 'seed': 7}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance',
                                 'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014,
                                 'budget': 2000.0, 'preset': 'quick', 'run_dir': '',
@@ -425,8 +426,9 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     assert [a.name for a in description.arguments] == [
         'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
         'alpha', 'delta', 'viewers', 'vehicle', 'budget', 'sitl_binary', 'sitl_speedup',
-        'sitl_instance_base', 'map_origin', 'scenario', 'steps', 'eval_every', 'eval_episodes',
-        'run_dir', 'preset', 'checkpoint_every', 'init_checkpoint', 'views']
+        'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
+        'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'checkpoint_every',
+        'init_checkpoint', 'views']
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 8
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 18

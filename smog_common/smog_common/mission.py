@@ -49,6 +49,15 @@ def drone_ids(n_drones: int) -> list[str]:
     return [f'drone_{i}' for i in range(n_drones)]
 
 
+def scenario_of_episode(episode: int, scenario: str, next_scenario: str = '',
+                        switch_episode: int = 0) -> str:
+    """The scenario (a node's `scenario` spec) in force in an episode: `scenario`, then, if
+    next_scenario is given, next_scenario from episode switch_episode on. The one rule the
+    assimilator and the simulated drones follow, so that the plume changes for all of them
+    between the same two episodes."""
+    return next_scenario if next_scenario and episode >= switch_episode else scenario
+
+
 def random_start_cells(rng: np.random.Generator, n_cells: int, n_drones: int) -> np.ndarray:
     """Distinct random start cells for an episode (paper: new random starts per episode)."""
     return rng.choice(n_cells, n_drones, replace=False).astype(np.int64)

@@ -11,6 +11,7 @@ from rclpy.node import Node
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
@@ -28,6 +29,14 @@ class DroneNode(Node):
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
         self.time_scale, self.altitude = p.time_scale, p.altitude_m
         scenario = scenario_from(p.scenario)
+        self.scenarios = {p.scenario: scenario.truth}
+        self.switch = (p.scenario, p.next_scenario, p.switch_episode)
+        if p.next_scenario:
+            changed = scenario_from(p.next_scenario)
+            if changed.grid != scenario.grid:
+                raise ValueError(f'next_scenario {p.next_scenario!r} is on another grid than '
+                                 f'scenario {p.scenario!r}')
+            self.scenarios[p.next_scenario] = changed.truth
         self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p.speed, p.hover_s,
                              p.sensor_noise_std, p.seed)
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal'))
@@ -41,6 +50,7 @@ class DroneNode(Node):
         self.get_logger().info(f'{self.drone_id} ready (time_scale {self.time_scale})')
 
     def on_start(self, msg: EpisodeStart):
+        self.core.truth = self.scenarios[scenario_of_episode(msg.episode, *self.switch)]
         out = self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets)
         if isinstance(out, Rejection):
             self.refusals.refuse(out.kind, f'episode start {msg.episode}', out.reason)

@@ -14,6 +14,9 @@ class DroneParams:
     drone_id: str = param('', '"" = the last namespace component, e.g. drone_0')
     scenario: str = param('', 'the truth field it senses: "" = FFT07 trial-28 surrogate, '
                           'else a field file (CSV x_m,y_m,ppm or .npz)')
+    next_scenario: str = param('', 'a changed plume: the field it senses from episode '
+                               'switch_episode on ("" = none)')
+    switch_episode: int = param(0, 'the first episode of next_scenario')
     speed: float = param(_M.speed, 'm/s, constant flight speed V')
     hover_s: float = param(_M.hover, 's hovering to sense after each move')
     time_scale: float = param(0.0, '0 = as fast as possible, 1 = real time, 0.1 = ten times '
