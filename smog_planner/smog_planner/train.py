@@ -366,7 +366,10 @@ class Setup:
         torch.set_num_threads(int(cfg.threads))
         scenario = scenario_from(cfg.scenario)
         env, eval_env = (SmogParallelEnv(cfg.mission, scenario) for _ in range(2))
-        c51, rule = c51_config(cfg, env.x_b, env.grid.resolution)
+        if cfg.init_checkpoint:  # its settings (atoms' support included) go on
+            c51, rule = BatchedC51.load(cfg.init_checkpoint).config, f"of {cfg.init_checkpoint}"
+        else:
+            c51, rule = c51_config(cfg, env.x_b, env.grid.resolution)
         seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
         s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start)
         s._log(log)

@@ -123,6 +123,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--delta", type=float, help="correlation decay (1/m)")
     g.add_argument("--bias", choices=BIASES)
     g.add_argument("--mission-seed", type=int, help="the background's seed")
+    g.add_argument("--scenario", help="the truth field: '' (FFT07 surrogate), "
+                   "'fft07:wind_from=DEG', or a field file")
     g = p.add_argument_group("training")
     g.add_argument("--steps", type=int, help="total env steps")
     g.add_argument("--lr", type=float)
@@ -140,6 +142,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int)
     g.add_argument("--device", default=None, help="cpu | cuda")
     g.add_argument("--threads", type=int, help="torch threads (default 1)")
+    g.add_argument("--init-checkpoint", help="start from this trained checkpoint (its weights "
+                   "and optimiser; an empty replay buffer)")
     return p
 
 
@@ -168,7 +172,8 @@ def _config(a: argparse.Namespace, p: argparse.ArgumentParser, base: TrainConfig
         ("total_steps", a.steps), ("eval_every", a.eval_every),
         ("eval_episodes", a.eval_episodes), ("checkpoint_every", a.checkpoint_every),
         ("save_replay", a.save_replay), ("baselines", a.baselines), ("seed", a.seed),
-        ("device", a.device), ("threads", a.threads)) if v is not None}
+        ("device", a.device), ("threads", a.threads), ("scenario", a.scenario),
+        ("init_checkpoint", a.init_checkpoint)) if v is not None}
     if mission:
         changes["mission"] = dataclasses.replace(base.mission, **mission)
     return base.replace(c51=c51, **changes)
