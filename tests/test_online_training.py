@@ -111,7 +111,7 @@ def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
     before = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].steps
               for i in range(N)]
     again = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
-                    run_dir=str(run_dir), preset='quick', checkpoint_every=1000)
+                    run_dir=str(run_dir), preset='quick', checkpoint_every=1000, eval_every=0)
     try:
         assert again.wait(300) == 0, again.output[-4000:]
     finally:
@@ -140,7 +140,7 @@ def test_online_training_starts_from_a_shipped_checkpoint_on_a_changed_plume(tmp
     net.env_step = 500
     net.save(shipped)
     mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
-                      run_dir=str(tmp_path / 'run'), init_checkpoint=str(shipped),
+                      eval_every=0, run_dir=str(tmp_path / 'run'), init_checkpoint=str(shipped),
                       scenario='fft07:wind_from=300')
     try:
         assert mission.wait(300) == 0, mission.output[-4000:]

@@ -92,7 +92,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory(prefix='bench_online_run_') as run_dir:
         slots, seconds = ros_rate({'mode': 'train', 'steps': steps, 'run_dir': run_dir,
                                    'preset': a.preset, 'budget': a.budget,
-                                   'checkpoint_every': 10 ** 9})
+                                   'checkpoint_every': 10 ** 9, 'eval_every': 0})
     # The protocol alone: as many episodes, random navigation (no learning).
     proto_slots, proto_s = ros_rate({'mode': 'random', 'episodes': 8 if a.quick else 40,
                                      'budget': a.budget})

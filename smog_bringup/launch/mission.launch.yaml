@@ -96,8 +96,8 @@ launch:
     description: 'Stop once this many training slots are done (0: stop after episodes)'
 - arg:
     name: eval_every
-    default: '0'
-    description: 'mode train: an evaluation block (greedy, held-out start cells) every this many steps, first and last (0: none)'
+    default: '-1'
+    description: 'An evaluation block (greedy, held-out start cells) every this many training steps, first and last (0: none; -1: 1000 in mode train, else none)'
 - arg:
     name: eval_episodes
     default: '10'
@@ -139,7 +139,8 @@ launch:
     - {name: budgets, value: "$(eval '[float($(var budget))]')"}
     - {name: episodes, value: $(var episodes)}
     - {name: steps, value: $(var steps)}
-    - {name: eval_every, value: $(var eval_every)}
+    - name: eval_every
+      value: $(eval '$(var eval_every) if $(var eval_every) >= 0 else (1000 if "$(var mode)" == "train" else 0)')
     - {name: eval_episodes, value: $(var eval_episodes)}
     - {name: run_dir, value: "'$(var run_dir)'"}
     - {name: scenario, value: "'$(var scenario)'"}

@@ -432,6 +432,13 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 8
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 18
+    # Online training evaluates every 1000 steps unless told otherwise; other modes never.
+    def eval_every(args):
+        (content,) = [c for c in description.resolve(args, params_dir=str(tmp_path))[0]
+                      .params.values() if 'eval_every' in str(c)]
+        return content['/assimilator']['ros__parameters']['eval_every']
+    assert (eval_every([]), eval_every(['mode:=train']),
+            eval_every(['mode:=train', 'eval_every:=250'])) == (0, 1000, 250)
     assert len(description.resolve(['views:=false'], params_dir=str(tmp_path))) == 7
     with pytest.raises(LaunchError, match="'n_drones' provided value '9' is not valid"):
         description.resolve(['n_drones:=9'])
