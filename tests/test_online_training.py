@@ -2,6 +2,8 @@
 same actions for every drone, networks equal to 1e-5; its checkpoints fly mode greedy, and a
 killed policy node resumes from its last good checkpoint."""
 import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import torch
 from mission_harness import WATCH, Mission, Observer
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from smog_bringup.runner import RunnerTimeout
 from smog_common.mission import MissionConfig
 from smog_msgs.msg import EpisodeStart, GlobalState, LearnerStatus, Waypoint
 from smog_planner.online import generations, load_generation
@@ -111,7 +114,8 @@ def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
     before = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].steps
               for i in range(N)]
     again = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
-                    run_dir=str(run_dir), preset='quick', checkpoint_every=1000, eval_every=0)
+                    run_dir=str(run_dir), preset='quick', checkpoint_every=1000, eval_every=0,
+                    viewers=0)
     try:
         assert again.wait(300) == 0, again.output[-4000:]
     finally:
@@ -122,12 +126,55 @@ def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
     assert all(a >= b + 30 for a, b in zip(after, before)), (before, after)
 
     greedy = Mission(n_drones=N, mode='greedy', checkpoint=str(run_dir), budget=BUDGET,
-                     episodes=1)
+                     episodes=1, viewers=0)
     try:
         assert greedy.wait(120) == 0, greedy.output[-4000:]
     finally:
         greedy.kill()
     assert 'Traceback' not in greedy.output, greedy.output[-4000:]
+
+
+def test_a_killed_learner_resumes_from_its_last_good_checkpoint(online_run):
+    run_dir, _, _ = online_run
+    folder = str(run_dir / 'drone_1')
+    before = load_generation(generations(folder)[0])[0].steps
+    mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=10 ** 6,
+                      run_dir=str(run_dir), checkpoint_every=25, eval_every=0, viewers=0)
+    try:
+        deadline = time.monotonic() + 120
+        while int(os.path.basename(generations(folder)[0])[5:]) < before + 50:
+            assert time.monotonic() < deadline, 'no new checkpoint'
+            time.sleep(0.2)
+        (victim,) = [p for p in mission.children() if '__ns:=/drone_1' in _cmdline(p)
+                     and '/policy' in _cmdline(p)]
+        os.kill(victim, signal.SIGKILL)   # no shutdown save: only the periodic checkpoints
+        try:
+            mission.wait(60)              # the policy is required: the mission ends
+        except RunnerTimeout as e:
+            raise AssertionError(mission.output[-6000:]) from e
+    finally:
+        mission.kill()
+    # A kill during a write: the newest generation is cut short (if the kill has not done it
+    # already); the previous one must serve.
+    newest, previous = generations(folder)[:2]
+    path = os.path.join(newest, 'checkpoint.pt')
+    if os.path.exists(path):
+        with open(path, 'r+b') as f:
+            f.truncate(os.path.getsize(path) // 3)
+    again = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=20,
+                    run_dir=str(run_dir), eval_every=0, viewers=0)
+    try:
+        assert again.wait(300) == 0, again.output[-4000:]
+    finally:
+        again.kill()
+    assert any(f'checkpoint {newest} refused' in line for line in again.lines), again.output
+    assert any(f'drone_1: resuming online training from {previous}' in line
+               for line in again.lines), again.output[-4000:]
+
+
+def _cmdline(pid):
+    with open(f'/proc/{pid}/cmdline', 'rb') as f:
+        return f.read().replace(b'\0', b' ').decode()
 
 
 def test_online_training_starts_from_a_shipped_checkpoint_on_a_changed_plume(tmp_path):
@@ -141,7 +188,7 @@ def test_online_training_starts_from_a_shipped_checkpoint_on_a_changed_plume(tmp
     net.save(shipped)
     mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=30,
                       eval_every=0, run_dir=str(tmp_path / 'run'), init_checkpoint=str(shipped),
-                      scenario='fft07:wind_from=300')
+                      scenario='fft07:wind_from=300', viewers=0)
     try:
         assert mission.wait(300) == 0, mission.output[-4000:]
     finally:

@@ -3,6 +3,8 @@
     try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: destroy_node();
     rclpy.try_shutdown()   (no `with rclpy.init()`: that is newer than Jazzy)
 """
+import faulthandler
+import signal
 import sys
 
 import rclpy
@@ -11,6 +13,9 @@ from rclpy.executors import ExternalShutdownException
 
 
 def run(node_class, args=None) -> None:
+    # A node still running when the launcher escalates to SIGTERM is stuck: say where (every
+    # thread's stack, on stderr), then let rclpy's handler go on as usual.
+    faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
     rclpy.init(args=args)
     node = None
     try:
