@@ -106,6 +106,14 @@ def test_checkpoints_fly_greedy_and_status_is_published(online_run):
         assert os.listdir(run_dir / 'tb' / f'drone_{i}')              # TensorBoard events
     rows = (run_dir / 'curve.csv').read_text().splitlines()
     assert rows[0].startswith('step,episodes,eval_mae_mean') and len(rows) >= 3
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    team = EventAccumulator(str(run_dir / 'tb' / 'assimilator')).Reload()
+    curve = [r.split(',') for r in rows[1:]]
+    assert [(e.step, pytest.approx(e.value, rel=1e-5)) for e in team.Scalars('eval/mae_mean')] \
+        == [(int(c[0]), float(c[2])) for c in curve]
+    learner = EventAccumulator(str(run_dir / 'tb' / 'drone_0')).Reload()
+    assert {'train/loss', 'train/q_taken', 'train/epsilon', 'train/return'} <= \
+        set(learner.Tags()['scalars'])
     assert (run_dir / 'curve.png').stat().st_size > 10_000
 
 

@@ -33,7 +33,7 @@ from smog_msgs.msg import (
 
 from .assimilation import Assimilation, AssimilationConfig
 from .coordinator import Coordinator, ObservationIn
-from .curve import write_curve
+from .curve import EvalScalars, write_curve
 from .params import AssimilatorParams
 from .schedule import Schedule
 
@@ -54,8 +54,11 @@ class AssimilatorNode(Node):
         self.schedule = Schedule(p.schedule(), self.grid.n, self.config.n_drones)
         self.evaluating = False
         self.run_dir, self.walls, self.t0 = p.run_dir, [], time.monotonic()
+        self.scalars = None
         if self.run_dir:
             os.makedirs(self.run_dir, exist_ok=True)
+            if self.schedule.training:
+                self.scalars = EvalScalars(os.path.join(self.run_dir, 'tb', 'assimilator'))
             write_atomic(os.path.join(self.run_dir, 'assimilator_params.json'),
                          json.dumps(dataclasses.asdict(p), indent=1))
         self.altitude, self.linger = p.altitude_m, p.linger_s
@@ -232,6 +235,8 @@ class AssimilatorNode(Node):
             if self.run_dir:
                 write_curve(self.run_dir, self.schedule.rows, self.walls,
                             self.core.assimilation.mae_background or float('nan'))
+            if self.scalars is not None:
+                self.scalars.add(row)
         elif not self.evaluating and self.schedule.training:
             total = self.schedule.config.steps
             self.get_logger().info(f'training: {self.schedule.steps}'

@@ -1,8 +1,10 @@
 """The learning curve of online training as the assimilator measures it (paper Fig. 3:
-mean final MAE(x_a) of the evaluation episodes vs training steps): curve.csv and curve.png."""
+mean final MAE(x_a) of the evaluation episodes vs training steps): curve.csv and curve.png,
+and the same as TensorBoard scalars (eval/mae_mean, eval/mae_std) beside the learners'."""
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Sequence
 
 from smog_common.atomic import write_atomic
@@ -45,3 +47,23 @@ def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float],
     write_atomic(png_path, lambda f: fig.savefig(f, dpi=110, format='png'))
     plt.close(fig)
     return csv_path, png_path
+
+
+class EvalScalars:
+    """TensorBoard event file of the evaluation rows (tensorboard's own writer: no torch)."""
+
+    def __init__(self, folder: str):
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter
+        self.writer = EventFileWriter(folder)
+
+    def add(self, row: EvalRow) -> None:
+        from tensorboard.compat.proto.event_pb2 import Event
+        from tensorboard.compat.proto.summary_pb2 import Summary
+        values = [Summary.Value(tag='eval/mae_mean', simple_value=row.mean),
+                  Summary.Value(tag='eval/mae_std', simple_value=row.std)]
+        self.writer.add_event(Event(wall_time=time.time(), step=row.step,
+                                    summary=Summary(value=values)))
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
