@@ -69,13 +69,15 @@ class Learner:
         return cls(net, replay, [e for e, _ in streams])
 
     @classmethod
-    def from_checkpoint(cls, path: str, seed: int, agents: Sequence[int],
-                        device="cpu") -> Learner:
+    def from_checkpoint(cls, path: str, seed: int, agents: Sequence[int], obs_dim: int,
+                        n_actions: int, device="cpu") -> Learner:
         """The rows `agents` of a trained BatchedC51 checkpoint (weights, optimiser, counters)
         with an empty replay buffer and the agents' streams of a run seeded `seed`: online
-        training that starts from a shipped policy (a node: its own row; the trainer: all)."""
+        training that starts from a shipped policy (a node: its own row; the trainer: all).
+        CheckpointError if its networks are not for this mission's obs_dim and n_actions."""
         agents = tuple(agents)
-        net = BatchedC51.load(path, device, agents=agents)
+        net = BatchedC51.load(path, device, obs_dim=obs_dim, n_actions=n_actions,
+                              agents=agents)
         streams = [agent_streams(seed, a) for a in agents]
         replay = MultiAgentReplayBuffer(len(agents), net.obs_dim, net.n_actions,
                                         net.config.buffer_capacity, rngs=[r for _, r in streams])

@@ -31,7 +31,7 @@ import numpy as np
 
 from smog_common.atomic import write_atomic
 
-from .c51 import BatchedC51, C51Config
+from .c51 import BatchedC51
 from .checkpoint import CheckpointError, check_format
 from .learner import Learner
 from .replay import MultiAgentReplayBuffer
@@ -158,24 +158,31 @@ def generations(folder: str) -> list[str]:
     return [os.path.join(folder, n) for n in names]
 
 
-def load_generation(gen: str, config: Optional[C51Config] = None) -> tuple[Learner, dict]:
-    """The learner saved in one generation, checked for consistency; CheckpointError why
-    not."""
+def load_generation(gen: str, expect: Optional[dict] = None) -> tuple[Learner, dict]:
+    """The learner saved in one generation, checked for consistency and against `expect`
+    (BatchedC51.load's expectations: obs_dim, n_actions, config) and, if given, its
+    agents; CheckpointError why not."""
+    expect = dict(expect or {})
+    agents = expect.pop('agents', None)
     path = os.path.join(gen, 'learner.json')
     try:
         with open(path) as f:
             state = json.load(f)
-    except (OSError, ValueError) as e:
-        raise CheckpointError(f'{path}: unreadable ({e})') from e
-    check_format(state, path, STATE_FORMAT, STATE_VERSION, 'online learner state')
-    net = BatchedC51.load(os.path.join(gen, 'checkpoint.pt'), n_agents=1, config=config)
-    replay = MultiAgentReplayBuffer.load(os.path.join(gen, 'replay.npz'))
-    if net.env_step != state['env_step'] or replay.total_added != state['replay_added']:
-        raise CheckpointError(f'{gen}: its files are of different steps (networks at '
-                              f'{net.env_step}, replay {replay.total_added} added, state '
-                              f'{state["env_step"]})')
-    learner = Learner(net, replay, [np.random.default_rng()])
-    learner.restore_rngs(state['explore_rngs'], path)
+        check_format(state, path, STATE_FORMAT, STATE_VERSION, 'online learner state')
+        net = BatchedC51.load(os.path.join(gen, 'checkpoint.pt'), n_agents=1, **expect)
+        replay = MultiAgentReplayBuffer.load(os.path.join(gen, 'replay.npz'))
+        if agents is not None and net.agents != tuple(agents):
+            raise CheckpointError(f'{gen}: the learner of agent {net.agents}, not {agents}')
+        if net.env_step != state['env_step'] or replay.total_added != state['replay_added']:
+            raise CheckpointError(f'{gen}: its files are of different steps (networks at '
+                                  f'{net.env_step}, replay {replay.total_added} added, state '
+                                  f'{state["env_step"]})')
+        learner = Learner(net, replay, [np.random.default_rng()])
+        learner.restore_rngs(state['explore_rngs'], path)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f'{gen}: unreadable ({type(e).__name__}: {e})') from e
     return learner, state
 
 
@@ -207,15 +214,19 @@ def team_net(run_dir: str, log: Callable[[str], None] = print) -> BatchedC51:
     return team
 
 
-def resume(folder: str, config: Optional[C51Config] = None,
-           log: Callable[[str], None] = print) -> Optional[tuple[Learner, dict, str]]:
+def resume(folder: str, expect: Optional[dict] = None, log: Callable[[str], None] = print,
+           set_aside: bool = False) -> Optional[tuple[Learner, dict, str]]:
     """The newest good generation in folder as (learner, state, path), or None if there is
-    none; every generation skipped is logged with its reason."""
+    none (`expect` as load_generation); every generation skipped is logged with its reason.
+    set_aside (the folder's own learner only): rename those refused_<name>, so that they
+    neither count among the kept ones nor are written into again."""
     for gen in generations(folder):
         try:
-            learner, state = load_generation(gen, config)
+            learner, state = load_generation(gen, expect)
         except CheckpointError as e:
             log(f'checkpoint {gen} refused: {e}')
+            if set_aside:
+                os.replace(gen, os.path.join(folder, 'refused_' + os.path.basename(gen)))
             continue
         return learner, state, gen
     return None

@@ -136,6 +136,9 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------ online training
     def on_rewards(self, m: RewardSplit):
+        if len(m.rewards) != len(m.drone_ids):
+            return self.refusals.refuse('invalid', 'reward split', f'{len(m.rewards)} rewards '
+                                        f'for {len(m.drone_ids)} drones')
         if self.drone_id in m.drone_ids:
             self.rewards[(m.episode, m.step)] = float(m.rewards[list(m.drone_ids).index(
                 self.drone_id)])
@@ -190,22 +193,25 @@ class PolicyNode(Node):
         cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
         c51, rule = c51_config(cfg, self.x_b, grid.resolution)
         folder = os.path.join(p.run_dir, self.drone_id) if p.run_dir else None
-        found = resume(folder, log=log.warn) if folder else None
+        d, a = obs_dim(grid.n, n), grid.n + 1
+        try:  # a checkpoint for another mission is no state's fault: the node cannot train
+            found = resume(folder, dict(obs_dim=d, n_actions=a, agents=[i]), log.warn,
+                           set_aside=True) if folder else None
+            if found is None and p.init_checkpoint:
+                learner = Learner.from_checkpoint(p.init_checkpoint, p.seed, [i], d, a,
+                                                  p.device)
+        except CheckpointError as e:
+            log.fatal(f'{self.drone_id}: cannot train: {e}')
+            raise SystemExit(1) from None
         if found is not None:
             learner, _, gen = found
             log.info(f'{self.drone_id}: resuming online training from {gen} '
                      f'(step {learner.steps})')
         elif p.init_checkpoint:
-            try:
-                learner = Learner.from_checkpoint(p.init_checkpoint, p.seed, [i], p.device)
-            except CheckpointError as e:  # not a state's fault: the node cannot train
-                log.fatal(f'{self.drone_id}: init_checkpoint refused: {e}')
-                raise SystemExit(1) from None
             log.info(f'{self.drone_id}: online training from {p.init_checkpoint} (row {i}, '
                      f'step {learner.steps})')
         else:
-            learner = Learner.create(obs_dim(grid.n, n), grid.n + 1, c51, p.seed, [i],
-                                     device=p.device)
+            learner = Learner.create(d, a, c51, p.seed, [i], device=p.device)
             log.info(f'{self.drone_id}: online training from scratch, preset {p.preset}, '
                      f'support [{c51.v_min:.4g}, {c51.v_max:.4g}] ({rule})')
         scalars = None

@@ -433,11 +433,8 @@ class Trainer:
         s = Setup.build(cfg, log)
         (n, d, a), c51 = s.dims, s.c51
         if cfg.init_checkpoint:
-            learner = Learner.from_checkpoint(cfg.init_checkpoint, cfg.seed, range(n), cfg.device)
-            if (learner.net.obs_dim, learner.net.n_actions) != (d, a):
-                raise CheckpointError(f"{cfg.init_checkpoint}: (obs_dim, n_actions) "
-                                      f"{(learner.net.obs_dim, learner.net.n_actions)} is not "
-                                      f"this mission's {(d, a)}")
+            learner = Learner.from_checkpoint(cfg.init_checkpoint, cfg.seed, range(n), d, a,
+                                              cfg.device)
         else:
             learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
         episode_rng = np.random.default_rng(cfg.mission.seed)  # the assimilator's stream
@@ -458,7 +455,8 @@ class Trainer:
         st, state = _load_state(s.files.state, cfg)
         step = st["step"]
         net = _load_net(s, step)
-        learner = Learner(net, _load_replay(s, step, st["replay_saved"], log),
+        learner = Learner(net, _load_replay(s, st.get("replay_added", step), st["replay_saved"],
+                                            log),
                           [agent_streams(cfg.seed, i)[0] for i in net.agents])
         learner.restore_rngs(st["explore_rngs"], s.files.state)  # where the run left them
         # the episode in flight: same env episode, start cells and actions
@@ -530,6 +528,7 @@ class Trainer:
         state = {"format": STATE_FORMAT, "version": STATE_VERSION, "step": self.steps,
                  "episodes": st.episodes, "wall_time_s": self.wall_time(),
                  "config": self.cfg.to_dict(), "replay_saved": bool(self.cfg.save_replay),
+                 "replay_added": self.learner.replay.total_added,
                  "acc": dataclasses.asdict(st.tally), "episode": dataclasses.asdict(st.episode),
                  "episode_rng": st.episode_rng.bit_generator.state,
                  "explore_rngs": self.learner.rng_states(),
@@ -674,9 +673,12 @@ def _load_net(s: Setup, step: int) -> BatchedC51:
     return net
 
 
-def _load_replay(s: Setup, step: int, saved: bool, log: Callable[[str], None]
+def _load_replay(s: Setup, added: int, saved: bool, log: Callable[[str], None]
                  ) -> MultiAgentReplayBuffer:
+    """The buffer of the checkpoint set, which must hold the `added` transitions the state
+    counts (the steps, unless the run started from an init_checkpoint's step)."""
     n, d, a = s.dims
+    step = added
     if not saved:
         log(f"[train] WARNING: no replay buffer in the checkpoint: resuming at step {step} "
             f"with an empty buffer (not an exact resume; updates pause for "
@@ -687,9 +689,9 @@ def _load_replay(s: Setup, step: int, saved: bool, log: Callable[[str], None]
                                        for i in range(n)])
     replay = MultiAgentReplayBuffer.load(s.files.replay, expect=dict(
         n_agents=n, obs_dim=d, n_actions=a, capacity=s.c51.buffer_capacity))
-    if replay.total_added != step:
+    if replay.total_added != added:
         raise CheckpointError(f"{s.cfg.out}: checkpoint set is inconsistent: {REPLAY_NAME} holds "
-                              f"{replay.total_added} transitions, {STATE_NAME} is at step {step}")
+                              f"{replay.total_added} transitions, {STATE_NAME} counts {added}")
     return replay
 
 

@@ -70,6 +70,21 @@ def test_a_bad_newest_generation_is_refused_and_the_previous_used(tmp_path, dama
         assert found is None or found[2] != newest
     else:
         assert found[2] == previous and found[0].steps == 9
+    # The learner's own resume sets the refused one aside: it is no longer a generation.
+    resume(str(tmp_path / 'drone_0'), log=said.append, set_aside=True)
+    assert newest not in generations(str(tmp_path / 'drone_0'))
+    assert os.path.isdir(os.path.join(tmp_path / 'drone_0', 'refused_' + os.path.basename(newest)))
+
+
+def test_a_generation_of_another_mission_is_refused(tmp_path):
+    online = _online(tmp_path, every=9)
+    _feed(online, np.random.default_rng(0))
+    said = []
+    assert resume(str(tmp_path / 'drone_0'), dict(obs_dim=D + 1, n_actions=A), said.append) \
+        is None
+    assert len(said) == 2 and all('obs_dim mismatch' in line for line in said)
+    assert resume(str(tmp_path / 'drone_0'), dict(obs_dim=D, agents=[1]), said.append) is None
+    assert 'the learner of agent (0,), not [1]' in said[-1]
 
 
 def test_team_net_stacks_the_drones_rows(tmp_path):

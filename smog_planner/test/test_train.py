@@ -277,3 +277,21 @@ def test_learning_beats_random_navigation(tmp_path):
                           range(10))["eval_mae_mean"]
     assert summary["final_eval_mae"] < 0.85 * random_mae, (summary["final_eval_mae"], random_mae)
     assert summary["final_eval_mae"] < rows[0]["eval_mae_mean"]
+
+
+def test_a_run_from_an_init_checkpoint_keeps_its_settings_and_resumes(quick, tmp_path):
+    out = quick[0].out
+    source = BatchedC51.load(os.path.join(out, "checkpoint.pt"))
+    cfg = preset("quick", out=str(tmp_path / "init"), save_replay=True, baselines=False,
+                 init_checkpoint=os.path.join(out, "checkpoint.pt"),
+                 total_steps=source.env_step + 60, checkpoint_every=40, eval_every=1000,
+                 scenario="fft07:wind_from=300")
+    t = Trainer.fresh(cfg, log=lambda s: None)
+    assert t.learner.net.config == source.config and t.steps == source.env_step
+    for a, b in zip(t.learner.net.params, source.params):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    t.run()
+    again = Trainer.resume(cfg.replace(total_steps=source.env_step + 90), log=lambda s: None)
+    assert again.steps == source.env_step + 60 and again.learner.replay.size == 60
+    again.run()
+    assert again.steps == source.env_step + 90
