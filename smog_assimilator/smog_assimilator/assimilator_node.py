@@ -225,16 +225,17 @@ class AssimilatorNode(Node):
                     json.dump(self.summaries, f, indent=1)
             except OSError as e:
                 self.get_logger().error(f'could not write the summary: {e}')
-        mae = out.result.mae_analysis
-        row = self.schedule.finished(out.step, float('nan') if mae is None else mae)
+        nan, mae = float('nan'), out.result.mae_analysis
+        background = self.core.assimilation.mae_background
+        row = self.schedule.finished(out.step, nan if mae is None else mae,
+                                     nan if background is None else background)
         if row is not None:
             self.walls.append(time.monotonic() - self.t0)
             self.get_logger().info(f'evaluation after {row.step} training steps '
                                    f'({row.episodes} episodes): MAE(x_a) {row.mean:.4g} '
                                    f'+- {row.std:.3g} ppm over {len(row.mae)} episodes')
             if self.run_dir:
-                write_curve(self.run_dir, self.schedule.rows, self.walls,
-                            self.core.assimilation.mae_background or float('nan'))
+                write_curve(self.run_dir, self.schedule.rows, self.walls)
             if self.scalars is not None:
                 self.scalars.add(row)
         elif not self.evaluating and self.schedule.training:

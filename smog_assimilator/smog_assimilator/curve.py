@@ -15,8 +15,8 @@ CURVE_COLUMNS = ('step', 'episodes', 'eval_mae_mean', 'eval_mae_std', 'eval_mae_
                  'eval_mae_all', 'wall_time_s')
 
 
-def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float],
-                mae_background: float) -> tuple[str, str]:
+def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float]
+                ) -> tuple[str, str]:
     """curve.csv (CURVE_COLUMNS; eval_mae_all: the episodes' MAEs, space separated) and
     curve.png in folder; returns their paths."""
     import matplotlib
@@ -26,7 +26,7 @@ def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float],
     csv_path, png_path = os.path.join(folder, 'curve.csv'), os.path.join(folder, 'curve.png')
     lines = [','.join(CURVE_COLUMNS)]
     for r, wall in zip(rows, walls):
-        lines.append(f'{r.step},{r.episodes},{r.mean:.6g},{r.std:.6g},{mae_background:.6g},'
+        lines.append(f'{r.step},{r.episodes},{r.mean:.6g},{r.std:.6g},{r.mae_background:.6g},'
                      f'{" ".join(f"{m:.6g}" for m in r.mae)},{wall:.1f}')
     write_atomic(csv_path, '\n'.join(lines) + '\n')
 
@@ -37,7 +37,8 @@ def write_curve(folder: str, rows: Sequence[EvalRow], walls: Sequence[float],
     ax.plot(s, mu, '-o', ms=3, label='greedy C51 (mean over evaluation episodes)')
     ax.fill_between(s, [m - d for m, d in zip(mu, sd)], [m + d for m, d in zip(mu, sd)],
                     alpha=0.25, label='± std')
-    ax.axhline(mae_background, color='k', ls='--', lw=1, label=f'MAE(x_b) = {mae_background:.3f}')
+    ax.step(s, [r.mae_background for r in rows], 'k--', where='post', lw=1,
+            label='MAE(x_b) of the plume evaluated on')
     ax.set_xlabel('training step (slots)')
     ax.set_ylabel('final MAE of x_a (ppm)')
     ax.set_title('Online training over ROS 2: evaluation MAE', fontsize=10)

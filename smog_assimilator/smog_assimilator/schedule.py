@@ -57,6 +57,7 @@ class EvalRow:
     step: int
     episodes: int                      # training episodes finished
     mae: tuple                         # final MAE(x_a) of each evaluation episode (ppm)
+    mae_background: float = float('nan')  # MAE(x_b) of the plume evaluated on
 
     @property
     def mean(self) -> float:
@@ -99,14 +100,15 @@ class Schedule:
             return None
         return NextEpisode(False, None)
 
-    def finished(self, steps: int, mae: float) -> Optional[EvalRow]:
-        """Account for the episode just flown (its slots and final MAE(x_a)); returns the
-        curve row when it closed an evaluation block."""
+    def finished(self, steps: int, mae: float, mae_background: float = float('nan')
+                 ) -> Optional[EvalRow]:
+        """Account for the episode just flown (its slots, final MAE(x_a) and the plume's
+        MAE(x_b)); returns the curve row when it closed an evaluation block."""
         if self._in_eval:
             self._block.append(float(mae))
             if len(self._block) < len(self.eval_starts):
                 return None
-            row = EvalRow(self.steps, self.episodes, tuple(self._block))
+            row = EvalRow(self.steps, self.episodes, tuple(self._block), float(mae_background))
             self.rows.append(row)
             self._block, self._in_eval, self._evaluated_at = [], False, self.steps
             return row

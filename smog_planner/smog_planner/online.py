@@ -147,6 +147,7 @@ class OnlineLearner:
         self.checkpoint, self.saved_at = gen, lr.steps
         for old in generations(self.folder)[KEEP:]:
             shutil.rmtree(old, ignore_errors=True)
+        self.log(f'checkpoint {gen} written')
         return gen
 
 

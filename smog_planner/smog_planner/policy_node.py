@@ -228,7 +228,7 @@ class PolicyNode(Node):
         online = OnlineLearner(learner, grid.n, folder, p.checkpoint_every,
                                log=log.info, scalars=scalars)
         if found is not None:
-            online.checkpoint = found[2]
+            online.checkpoint, online.last_return = found[2], found[1]['last_return']
         return online
 
     def publish_status(self, e: int, t: int):
