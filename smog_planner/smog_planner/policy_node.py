@@ -49,9 +49,7 @@ class PolicyNode(Node):
         self.policy = _NeedsBackground() if self.training else \
             make_policy(self.mode, **p.policy_kwargs())
         self.online = None
-        self.rewards: dict[tuple[int, int], float] = {}  # (episode, step) -> own reward
-        self.evaluation: dict[int, bool] = {}            # episode -> evaluation?
-        self.pending: dict[tuple[int, int], tuple] = {}  # states awaiting their reward
+        self.pairing = None
         self.x_b = None
         self.waiting = None  # a state that arrived before the background greedy_variance needs
         self.episode = -1
@@ -69,8 +67,9 @@ class PolicyNode(Node):
             import torch
             import torch.utils.tensorboard  # noqa: F401
 
-            from . import online  # noqa: F401
+            from .online import SlotPairing
             torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+            self.pairing = SlotPairing()
             self.create_subscription(RewardSplit, topics.REWARDS, self.on_rewards, qos.EVENTS)
             self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start,
                                      qos.LATEST)
@@ -140,45 +139,34 @@ class PolicyNode(Node):
             return self.refusals.refuse('invalid', 'reward split', f'{len(m.rewards)} rewards '
                                         f'for {len(m.drone_ids)} drones')
         if self.drone_id in m.drone_ids:
-            self.rewards[(m.episode, m.step)] = float(m.rewards[list(m.drone_ids).index(
-                self.drone_id)])
+            self.pairing.reward(m.episode, m.step,
+                                m.rewards[list(m.drone_ids).index(self.drone_id)])
             self.advance()
 
     def on_start(self, m: EpisodeStart):
-        self.evaluation[m.episode] = bool(m.evaluation)
+        self.pairing.start(m.episode, m.evaluation)
         self.advance()
 
     def queue(self, s: GlobalState, grid, view, i: int):
-        # A state is learned from once its slot's reward is in (the split comes separately).
-        self.pending[(s.episode, s.step)] = (s, grid, view, i)
+        self.pairing.state(s.episode, s.step, (s, grid, view, i))
         self.advance()
 
     def advance(self):
-        while self.pending:
-            key = min(self.pending)
-            e, t = key
-            if t > 0 and not self.evaluation.get(e, True) and key not in self.rewards:
-                if any(k[0] > e for k in self.pending):  # its reward will not come now
-                    self.pending.pop(key)
-                    self._refuse('unlearnable', f'episode {e} step {t}: no reward split')
-                    continue
-                return
-            if e not in self.evaluation:
-                return
-            s, grid, view, i = self.pending.pop(key)
+        for e, t, evaluation, reward, (s, grid, view, i) in self.pairing.ready():
             if self.online is None:
                 self.online = self.make_learner(view, grid, i)
             state = encode_state(grid, view.x_a, grid.centre(view.cells), view.budgets)
             obs = encode_observations(state, view.n_drones)[i]
-            a = self.online.slot(e, t, self.evaluation[e], obs, view.action_mask[i],
-                                 bool(view.active[i]), self.rewards.pop(key, None), s.done)
+            a = self.online.slot(e, t, evaluation, obs, view.action_mask[i],
+                                 bool(view.active[i]), reward, s.done)
             if a is not None:
                 self.fly(s, a, grid)
-            for old in [k for k in self.rewards if k[0] < e]:
-                del self.rewards[old]
-            if t == 0 and self.evaluation[e]:
+            if t == 0 and evaluation:
                 self.online.save()  # what an evaluation block evaluates is kept
             self.publish_status(e, t)
+        while self.pairing.dropped:
+            e, t = self.pairing.dropped.pop()
+            self._refuse('unlearnable', f'episode {e} step {t}: its reward split never came')
 
     def make_learner(self, view, grid, i: int):
         import torch
