@@ -135,6 +135,13 @@ def view_from_state(grid: Grid, episode: int, step: int, cells, budgets, active,
                     variance=variance, x_b=x_b, observed_cells=observed_cells)
 
 
+def view_observations(view: TeamView) -> np.ndarray:
+    """(N, obs_dim) float32, the same vectors the env hands its agents (observation.py, with
+    positions = cell centres): what the learners see, in every mode that uses them."""
+    state = encode_state(view.grid, view.x_a, view.grid.centre(view.cells), view.budgets)
+    return encode_observations(state, view.n_drones)
+
+
 def view_from_env(env, episode: int = 0) -> TeamView:
     """The TeamView of a SmogParallelEnv's current slot. `episode` keys the policy's
     randomness; env.episode (resets since the last seeded one) is not used, so that an
@@ -427,9 +434,7 @@ class LearnedPolicy(Policy):
         self.seed = _check_seed(seed)
 
     def observations(self, view: TeamView) -> np.ndarray:
-        """(N, obs_dim) float32, the same vectors the env hands its agents."""
-        state = encode_state(view.grid, view.x_a, view.grid.centre(view.cells), view.budgets)
-        return encode_observations(state, view.n_drones)
+        return view_observations(view)
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
         lr = self.learner

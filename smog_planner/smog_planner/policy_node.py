@@ -32,9 +32,9 @@ from smog_msgs.msg import (
     Waypoint,
 )
 
-from .observation import encode_observations, encode_state, obs_dim
+from .observation import obs_dim
 from .params import PolicyParams
-from .policies import make_policy, view_from_state
+from .policies import make_policy, view_from_state, view_observations
 
 
 class PolicyNode(Node):
@@ -155,10 +155,8 @@ class PolicyNode(Node):
         for e, t, evaluation, reward, (s, grid, view, i) in self.pairing.ready():
             if self.online is None:
                 self.online = self.make_learner(view, grid, i)
-            state = encode_state(grid, view.x_a, grid.centre(view.cells), view.budgets)
-            obs = encode_observations(state, view.n_drones)[i]
-            a = self.online.slot(e, t, evaluation, obs, view.action_mask[i],
-                                 bool(view.active[i]), reward, s.done)
+            a = self.online.slot(e, t, evaluation, view_observations(view)[i],
+                                 view.action_mask[i], bool(view.active[i]), reward, s.done)
             if a is not None:
                 self.fly(s, a, grid)
             if t == 0 and evaluation:
