@@ -18,7 +18,7 @@ from . import credit
 from .blue import BlueParams, blue_analysis, newest_groups
 from .credit import BIASES
 
-SCHEMES = ('equal_split', 'difference', 'gt_equal_split', 'gt_difference')
+SCHEMES = ('equal_split', 'difference', 'difference_bounded', 'gt_equal_split', 'gt_difference')
 
 
 @dataclass(frozen=True)
@@ -28,8 +28,10 @@ class AssimilationConfig:
     alpha, delta, v0: BLUE's background-error slope, correlation decay (1/m) and observation
     variance (paper IV); they should describe how x_b was made (smog_drone_sim.background).
     bias: the sign the DA team reward assumes for the background error (eq. 5).
-    scheme: credit assignment: DA rewards need no truth; gt_* are the paper's unrealistic
-    ground-truth baselines (eq. 10, 11). gamma: the difference-rewards factor (None = 1/N).
+    scheme: credit assignment: DA rewards need no truth (difference = eq. 6 read literally,
+    difference_bounded = its bounded reading, see credit.difference_contributions); gt_* are
+    the paper's unrealistic ground-truth baselines (eq. 10, 11). gamma: the
+    difference-rewards factor (None = 1/N).
     """
 
     alpha: float = 0.3
@@ -158,7 +160,7 @@ class Assimilation:
             if self.config.scheme == 'gt_difference':
                 cf = res.counterfactuals(groups)
                 r_minus = np.array([credit.gt_team_reward(self.truth, c, self.x_b) for c in cf])
-            elif self.config.scheme == 'difference':
+            elif self.config.scheme in ('difference', 'difference_bounded'):
                 r_minus = credit.team_reward_from_means(
                     float(np.mean(self.x_a)), res.counterfactual_means(groups),
                     bias=self.config.bias)
@@ -177,6 +179,7 @@ class Assimilation:
         scheme = self.config.scheme
         if scheme in ('equal_split', 'gt_equal_split'):
             return credit.equal_split(team, active)
-        if scheme == 'difference':
-            return credit.difference_rewards(team, r_minus, gamma=self.config.gamma, active=active)
+        if scheme in ('difference', 'difference_bounded'):
+            return credit.difference_rewards(team, r_minus, gamma=self.config.gamma, active=active,
+                                             bounded=scheme == 'difference_bounded')
         return credit.gt_difference_rewards(team, r_minus, active=active)

@@ -143,7 +143,7 @@ def _counterfactuals(r_minus, active):
 
 
 def difference_contributions(R, r_minus, gamma: float | None = None, active=None,
-                             rtol: float = 1e-9) -> np.ndarray:
+                             rtol: float = 1e-9, bounded: bool = False) -> np.ndarray:
     """Contributions c_i of paper eq. 6:
 
         c_i = 1/N - (1/gamma) (r_minus_i - mean(r_minus)) / (max(r_minus) - min(r_minus)),
@@ -154,6 +154,12 @@ def difference_contributions(R, r_minus, gamma: float | None = None, active=None
     removal hurts most (smallest r_minus) gets more than 1/N, possibly more than 1, and
     others can get negative shares. N = 1 gives c = 1; max == min (to rtol * max(|R|,
     max|r_minus|), i.e. rounding) gives equal shares 1/N.
+
+    Read literally with gamma = 1/N, eq. 6 scales deviations by N: for 3 drones the drone
+    whose removal costs least gets c in [-5/3, -2/3], paid with the opposite sign of R every
+    slot. bounded=True is the reading in which gamma damps the deviation instead,
+    c_i = 1/N - gamma (r_minus_i - mean) / spread: with gamma = 1/N every c_i lies in
+    (0, 2/N) (|deviation| / spread < 1), still summing to 1.
     """
     R = _scalar('R', R)
     r, mask = _counterfactuals(r_minus, active)
@@ -171,14 +177,15 @@ def difference_contributions(R, r_minus, gamma: float | None = None, active=None
     if n_active == 1 or spread <= rtol * max(abs(R), np.abs(ra).max()):
         c[mask] = 1.0 / n_active
     else:
-        c[mask] = 1.0 / n_active - (ra - ra.mean()) / (gamma * spread)
+        scale = gamma if bounded else 1.0 / gamma
+        c[mask] = 1.0 / n_active - scale * (ra - ra.mean()) / spread
     return c
 
 
 def difference_rewards(R, r_minus, gamma: float | None = None, active=None,
-                       rtol: float = 1e-9) -> np.ndarray:
+                       rtol: float = 1e-9, bounded: bool = False) -> np.ndarray:
     """Per-drone rewards r_i = R c_i with c from paper eq. 6 (`difference_contributions`)."""
-    return _scalar('R', R) * difference_contributions(R, r_minus, gamma, active, rtol)
+    return _scalar('R', R) * difference_contributions(R, r_minus, gamma, active, rtol, bounded)
 
 
 # ------------------------------------------------------------------ ground-truth baselines

@@ -32,8 +32,8 @@ class AssimilatorParams:
                                'cell per drone')
     fields: str = param('sim', 'provider of x_b and the truth (entry point group smog.fields; '
                         'sim = the simulator)')
-    scenario: str = param('', 'truth field: "" = FFT07 trial-28 surrogate, else a CSV/npz '
-                          'field file')
+    scenario: str = param('', 'truth field: "" = FFT07 trial-28 surrogate, fft07:wind_from=DEG, '
+                          'plume:train|heldout:K (benchmark family), or a CSV/npz field file')
     background: str = param('', 'x_b: "" = made from the scenario (alpha, delta, bias, K, '
                             'seed), else a field file')
     next_scenario: str = param('', 'a changed plume: from episode switch_episode on, the truth '

@@ -81,6 +81,24 @@ def test_difference_rewards_eq6_by_hand():
     assert np.argmax(c) == np.argmin(r_minus)
 
 
+def test_difference_rewards_bounded_reading_by_hand():
+    r_minus = np.array([1.0, 2.0, 4.0])  # mean 7/3, spread 3
+    # bounded: c_i = 1/3 - (1/3) (r_i - 7/3) / 3
+    c = difference_contributions(0.6, r_minus, bounded=True)
+    assert_allclose(c, [13 / 27, 10 / 27, 4 / 27])
+    assert c.sum() == pytest.approx(1.0)
+    assert_allclose(difference_rewards(0.6, r_minus, bounded=True), 0.6 * c)
+    # in (0, 2/N) for any counterfactuals; the literal reading leaves [0, 1] for these
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 5, 8):
+        r = rng.normal(size=(200, n))
+        cb = np.array([difference_contributions(1.0, x, bounded=True) for x in r])
+        assert (cb > 0).all() and (cb < 2 / n).all()
+        assert_allclose(cb.sum(axis=1), 1.0)
+    literal = np.array([difference_contributions(1.0, x) for x in rng.normal(size=(200, 3))])
+    assert literal.min() < -0.6 and literal.max() > 1.0
+
+
 def test_difference_rewards_degenerate_cases():
     assert_allclose(difference_rewards(2.0, [0.7]), [2.0])                       # one drone
     assert_allclose(difference_rewards(3.0, [0.5, 0.5, 0.5]), [1.0, 1.0, 1.0])   # all equal

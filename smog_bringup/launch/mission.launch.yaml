@@ -81,7 +81,7 @@ launch:
 - arg:
     name: scenario
     default: ''
-    description: "The truth field: '' = the FFT07 trial-28 surrogate, 'fft07:wind_from=DEG' = it under another wind, else a field file (assimilator and simulated sensors)"
+    description: "The truth field: '' = the FFT07 trial-28 surrogate, 'fft07:wind_from=DEG' = it under another wind, 'plume:train|heldout:K' = a plume of the benchmark family, else a field file (assimilator and simulated sensors)"
 - arg:
     name: next_scenario
     default: ''

@@ -13,7 +13,8 @@ _M = MissionConfig()
 class DroneParams:
     drone_id: str = param('', '"" = the last namespace component, e.g. drone_0')
     scenario: str = param('', 'the truth field it senses: "" = FFT07 trial-28 surrogate, '
-                          'else a field file (CSV x_m,y_m,ppm or .npz)')
+                          'fft07:wind_from=DEG, plume:train|heldout:K, or a field file (CSV '
+                          'x_m,y_m,ppm or .npz)')
     next_scenario: str = param('', 'a changed plume: the field it senses from episode '
                                'switch_episode on ("" = none)')
     switch_episode: int = param(0, 'the first episode of next_scenario')
@@ -56,7 +57,8 @@ class BridgeParams:
                                       'first: only over a trusted link')
     source_system: int = param(245, 'the bridge\'s MAVLink system id')
     scenario: str = param('', 'the field the default sensor samples: "" = FFT07 surrogate, '
-                          'else a field file; its grid is the map')
+                          'fft07:wind_from=DEG, plume:train|heldout:K, or a field file; its '
+                          'grid is the map')
     sensor: str = param('field', 'sensor source: field (the scenario at the reported '
                         'position), or a plugin of entry-point group smog.sensors')
     sensor_noise_std: float = param(_M.sensor_noise, 'ppm, noise of the field sensor')

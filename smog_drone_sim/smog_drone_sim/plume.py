@@ -461,9 +461,23 @@ def save_field(path, scenario: Scenario) -> Path:
 
 def scenario_from(spec: str) -> Scenario:
     """A node's `scenario` parameter: '' or 'fft07' for the default surrogate,
-    'fft07:wind_from=DEG' for it under another wind direction, else a field file."""
+    'fft07:wind_from=DEG' for it under another wind direction, 'plume:SEED',
+    'plume:train:K' or 'plume:heldout:K' for a plume of the benchmark family (family.py),
+    else a field file."""
     if spec in ('', 'fft07'):
         return fft07_surrogate()
+    if spec.startswith('plume:'):
+        from .family import family_plume, random_plume  # it builds on this module
+        parts = spec.split(':')[1:]
+        try:
+            if len(parts) == 1:
+                return random_plume(int(parts[0]))
+            if len(parts) == 2:
+                return family_plume(parts[0], int(parts[1]))
+            raise ValueError('too many fields')
+        except ValueError as e:
+            raise ValueError(f"scenario {spec!r}: {e} (expected 'plume:SEED' or "
+                             f"'plume:train|heldout:K')") from None
     if spec.startswith('fft07:'):
         key, _, value = spec[len('fft07:'):].partition('=')
         try:

@@ -32,13 +32,17 @@ class SmogParallelEnv(ParallelEnv):
     metadata = {'name': 'smog_v0', 'render_modes': []}
 
     def __init__(self, config: MissionConfig | None = None, scenario: Scenario | None = None,
-                 start_cells=None, x_b=None, **overrides):
+                 start_cells=None, x_b=None, scenarios=None, **overrides):
         """config: a MissionConfig; keyword overrides replace its fields (n_drones=2, ...).
 
         start_cells: fixed start cells for every episode (default: random distinct cells per
-        episode). x_b: a background to use instead of generating one.
+        episode). x_b: a background to use instead of generating one. scenarios: a function
+        episode -> Scenario for a plume per episode (e.g. family.episode_plumes), applied at
+        every reset; reset(options={'scenario': s}) flies s instead. A scenario's x_b is
+        made from it as the mission says (mission_background).
         """
         self.config = MissionConfig(**{**(config or MissionConfig()).__dict__, **overrides})
+        self.scenarios = scenarios
         self.scenario = scenario or fft07_surrogate()
         self.grid = self.scenario.grid
         n, N = self.grid.n, self.config.n_drones
@@ -49,9 +53,7 @@ class SmogParallelEnv(ParallelEnv):
         self.fixed_start = None if start_cells is None else self._check_start(start_cells)
         self.fleet = Fleet(self.grid, self.config.budget_array(), self.config.speed,
                            self.config.hover)
-        self.assimilation = Assimilation(self.x_b, self.grid.coords, N,
-                                         AssimilationConfig.from_mission(self.config),
-                                         truth=self.scenario.truth)
+        self._assimilation_for_scenario()
         self.possible_agents = drone_ids(N)
         self.agents = []
         self.n_actions = n + 1
@@ -83,6 +85,10 @@ class SmogParallelEnv(ParallelEnv):
         # Episodes count from a seeded reset, as the assimilator's do from its start.
         self.episode = 0 if seed is not None else self.episode + 1
         options = options or {}
+        if 'scenario' in options:
+            self.set_scenario(options['scenario'])
+        elif self.scenarios is not None:
+            self.set_scenario(self.scenarios(self.episode))
         if 'start_cells' in options:
             start = self._check_start(options['start_cells'])
         elif self.fixed_start is not None:
@@ -135,7 +141,23 @@ class SmogParallelEnv(ParallelEnv):
         return encode_state(self.grid, self.assimilation.x_a, self.fleet.positions,
                             self.fleet.budgets)
 
+    def set_scenario(self, scenario: Scenario) -> None:
+        """Fly `scenario` (same grid) from the next reset on, with the x_b made from it."""
+        if scenario is self.scenario:
+            return
+        if not isinstance(scenario, Scenario) or scenario.grid != self.grid:
+            raise ValueError(f'a scenario on the env\'s grid {self.grid} is needed, got '
+                             f'{getattr(scenario, "grid", scenario)!r}')
+        self.scenario = scenario
+        self.x_b = mission_background(scenario, self.config)
+        self._assimilation_for_scenario()
+
     # ----------------------------------------------------------------------- helpers
+    def _assimilation_for_scenario(self):
+        self.assimilation = Assimilation(self.x_b, self.grid.coords, self.config.n_drones,
+                                         AssimilationConfig.from_mission(self.config),
+                                         truth=self.scenario.truth)
+
     def _assimilate(self, cells, sensed):
         ppm = np.array([s.read(int(c)) if ok else np.nan
                         for s, c, ok in zip(self.sensors, cells, sensed)])

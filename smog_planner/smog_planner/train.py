@@ -101,14 +101,23 @@ import numpy as np
 import torch
 
 from smog_common.mission import random_start_cells
+from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
 from smog_drone_sim.plume import scenario_from
+from smog_drone_sim.scenario import mission_background
 
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
 from .learner import Learner, agent_streams
 from .observation import obs_dim
-from .policies import GreedyVariance, Lawnmower, LearnedPolicy, RandomNavigation, run_episode
+from .policies import (
+    GreedyVariance,
+    GreedyVariancePerMetre,
+    Lawnmower,
+    LearnedPolicy,
+    RandomNavigation,
+    run_episode,
+)
 from .replay import MultiAgentReplayBuffer
 from .train_config import (
     PRESETS,
@@ -215,9 +224,15 @@ class _Team:
 
 
 # ============================================================================ evaluation
-def evaluate(env: SmogParallelEnv, policy, seeds: Sequence[int]) -> dict[str, float]:
-    """Play one episode per env seed with `policy`; mean/std of the final MAE(x_a) etc."""
-    res = [run_episode(env, policy, seed=int(s)) for s in seeds]
+def evaluate(env: SmogParallelEnv, policy, seeds: Sequence[int],
+             scenarios: Optional[Sequence] = None) -> dict[str, float]:
+    """Play one episode per env seed with `policy` (on scenarios[j] for seed j, when given);
+    mean/std of the final MAE(x_a) etc."""
+    if scenarios is not None and len(scenarios) != len(seeds):
+        raise ValueError(f"{len(scenarios)} scenarios for {len(seeds)} evaluation seeds")
+    res = [run_episode(env, policy, seed=int(s),
+                       options=None if scenarios is None else {"scenario": scenarios[j]})
+           for j, s in enumerate(seeds)]
     mae = np.array([r["mae_analysis"] for r in res])
     return {"eval_mae_mean": float(mae.mean()), "eval_mae_std": float(mae.std()),
             "eval_mae_background": float(np.mean([r["mae_background"] for r in res])),
@@ -227,13 +242,15 @@ def evaluate(env: SmogParallelEnv, policy, seeds: Sequence[int]) -> dict[str, fl
             "eval_mae_all": mae.tolist()}
 
 
-def _baselines(cfg: TrainConfig, env: SmogParallelEnv, seeds: Sequence[int]) -> dict[str, Any]:
+def _baselines(cfg: TrainConfig, env: SmogParallelEnv, seeds: Sequence[int],
+               scenarios: Optional[Sequence] = None) -> dict[str, Any]:
     m = cfg.mission
     pols = {"random": RandomNavigation(seed=0), "lawnmower": Lawnmower(),
-            "greedy_variance": GreedyVariance(m.alpha, m.delta, m.v0)}
+            "greedy_variance": GreedyVariance(m.alpha, m.delta, m.v0),
+            "greedy_variance_per_m": GreedyVariancePerMetre(m.alpha, m.delta, m.v0)}
     out: dict[str, Any] = {"eval_seeds": list(map(int, seeds))}
     for name, pol in pols.items():
-        e = evaluate(env, pol, seeds)
+        e = evaluate(env, pol, seeds, scenarios)
         out[name] = {"mae_mean": e["eval_mae_mean"], "mae_std": e["eval_mae_std"]}
         out["mae_background"] = e["eval_mae_background"]
     return out
@@ -358,20 +375,32 @@ class Setup:
     support_rule: str
     eval_seeds: list[int]
     t_start: float               # perf_counter at the start of this session
+    eval_scenarios: Optional[list] = None  # the plume of each eval seed (a plume family)
 
     @classmethod
     def build(cls, cfg: TrainConfig, log: Callable[[str], None]) -> Setup:
         t_start = time.perf_counter()
         os.makedirs(cfg.out, exist_ok=True)
         torch.set_num_threads(int(cfg.threads))
-        scenario = scenario_from(cfg.scenario)
-        env, eval_env = (SmogParallelEnv(cfg.mission, scenario) for _ in range(2))
+        seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
+        plumes = episode_plumes(cfg.scenario, cfg.mission.seed)
+        if plumes is None:
+            scenario = scenario_from(cfg.scenario)
+            env, eval_env = (SmogParallelEnv(cfg.mission, scenario) for _ in range(2))
+            eval_scenarios, x_b = None, env.x_b
+        else:  # a plume per training episode; evaluated on the held-out plumes
+            env = SmogParallelEnv(cfg.mission, plumes(0), scenarios=plumes)
+            eval_scenarios = [family_plume("heldout", j % len(family_seeds("heldout")))
+                              for j in range(len(seeds))]
+            eval_env = SmogParallelEnv(cfg.mission, eval_scenarios[0])
+            # the atoms cover the family's typical return: sigma over many plumes' x_b
+            x_b = np.concatenate([mission_background(plumes(k), cfg.mission) for k in range(20)])
         if cfg.init_checkpoint:  # its settings (atoms' support included) go on
             c51, rule = BatchedC51.load(cfg.init_checkpoint).config, f"of {cfg.init_checkpoint}"
         else:
-            c51, rule = c51_config(cfg, env.x_b, env.grid.resolution)
-        seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
-        s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start)
+            c51, rule = c51_config(cfg, x_b, env.grid.resolution)
+        s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start,
+                eval_scenarios)
         s._log(log)
         return s
 
@@ -506,7 +535,7 @@ class Trainer:
         A final (end-of-run) row keeps the tally, so that the checkpoint written after it
         holds what a resumed run, which drops that row, must continue from."""
         e = evaluate(self.setup.eval_env, LearnedPolicy(self.learner.net, epsilon=0.0),
-                     self.setup.eval_seeds)  # the module's evaluate(), not this method
+                     self.setup.eval_seeds, self.setup.eval_scenarios)  # the module's
         row = {"step": self.steps, "episodes": self.state.episodes,
                "train_steps": self.learner.net.train_step, **self.state.tally.row(),
                **{k: e[k] for k in METRIC_COLUMNS if k in e}, "wall_time_s": self.wall_time()}
@@ -567,7 +596,8 @@ class Trainer:
             with open(self.files.baselines) as f:
                 baselines = json.load(f)
         else:
-            baselines = _baselines(self.cfg, self.setup.eval_env, self.setup.eval_seeds)
+            baselines = _baselines(self.cfg, self.setup.eval_env, self.setup.eval_seeds,
+                                   self.setup.eval_scenarios)
             write_atomic(self.files.baselines, json.dumps(baselines, indent=1))
         self.log("[train] baselines on the eval episodes: " + ", ".join(
             f"{k} {v['mae_mean']:.4f}" for k, v in baselines.items() if isinstance(v, dict)))

@@ -124,7 +124,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--bias", choices=BIASES)
     g.add_argument("--mission-seed", type=int, help="the background's seed")
     g.add_argument("--scenario", help="the truth field: '' (FFT07 surrogate), "
-                   "'fft07:wind_from=DEG', or a field file")
+                   "'fft07:wind_from=DEG', 'plume:train|heldout:K', 'plume:train' (a "
+                   "training plume per episode), or a field file")
     g = p.add_argument_group("training")
     g.add_argument("--steps", type=int, help="total env steps")
     g.add_argument("--lr", type=float)

@@ -118,3 +118,24 @@ def test_start_cells_option_and_random_distinct_starts():
         assert len(set(env.fleet.cells.tolist())) == 3
     with pytest.raises(ValueError, match='start_cells'):
         env.reset(options={'start_cells': [5, 6]})
+
+
+def test_a_scenario_per_episode_and_by_option():
+    from smog_drone_sim.family import episode_plumes, family_plume
+    from smog_drone_sim.scenario import mission_background
+    plumes = episode_plumes('plume:train', 0)
+    env = SmogParallelEnv(scenarios=plumes, scenario=plumes(0))
+    for episode in range(3):
+        env.reset(seed=None if episode else 0)
+        assert env.scenario is plumes(episode)
+        np.testing.assert_array_equal(env.x_b, mission_background(plumes(episode), env.config))
+        np.testing.assert_array_equal(env.assimilation.truth, plumes(episode).truth)
+        assert env.assimilation.result.mae_analysis is not None
+    held = family_plume('heldout', 4)
+    env.reset(seed=1, options={'scenario': held})
+    assert env.scenario is held and env.assimilation.mae_background == pytest.approx(
+        np.abs(held.truth - mission_background(held, env.config)).mean())
+    from smog_common.grid import Grid
+    from smog_drone_sim.plume import Scenario
+    with pytest.raises(ValueError, match='grid'):
+        env.reset(options={'scenario': Scenario(Grid(5, 5, 50.0), np.zeros(25))})
