@@ -13,7 +13,7 @@ assimilator:
     seed: 0                    # background seed and random start cells (the stream of SmogParallelEnv.reset(seed))
     start_cells: [-1]          # [-1] = random distinct cells each episode; else one cell per drone
     fields: sim                # provider of x_b and the truth (entry point group smog.fields; sim = the simulator)
-    scenario: ""               # truth field: "" = FFT07 trial-28 surrogate, else a CSV/npz field file
+    scenario: ""               # truth field: "" = FFT07 trial-28 surrogate, fft07:wind_from=DEG, plume:train|heldout:K (benchmark family), or a CSV/npz field file
     background: ""             # x_b: "" = made from the scenario (alpha, delta, bias, K, seed), else a field file
     next_scenario: ""          # a changed plume: from episode switch_episode on, the truth and the x_b made from it ("" = none)
     switch_episode: 0          # the first episode of next_scenario

@@ -3,7 +3,7 @@
 /**:
   ros__parameters:
     drone_id: ""           # "" = the last namespace component, e.g. drone_0
-    scenario: ""           # the truth field it senses: "" = FFT07 trial-28 surrogate, else a field file (CSV x_m,y_m,ppm or .npz)
+    scenario: ""           # the truth field it senses: "" = FFT07 trial-28 surrogate, fft07:wind_from=DEG, plume:train|heldout:K, or a field file (CSV x_m,y_m,ppm or .npz)
     next_scenario: ""      # a changed plume: the field it senses from episode switch_episode on ("" = none)
     switch_episode: 0      # the first episode of next_scenario
     speed: 5.0             # m/s, constant flight speed V

@@ -14,7 +14,7 @@
     signing_key: ""                 # MAVLink 2 signing key (64 hex digits or a passphrase); "" = unsigned
     install_signing_key: false      # send the key to the vehicle (SETUP_SIGNING) first: only over a trusted link
     source_system: 245              # the bridge's MAVLink system id
-    scenario: ""                    # the field the default sensor samples: "" = FFT07 surrogate, else a field file; its grid is the map
+    scenario: ""                    # the field the default sensor samples: "" = FFT07 surrogate, fft07:wind_from=DEG, plume:train|heldout:K, or a field file; its grid is the map
     sensor: field                   # sensor source: field (the scenario at the reported position), or a plugin of entry-point group smog.sensors
     sensor_noise_std: 0.0           # ppm, noise of the field sensor
     seed: 0                         # the mission seed: drone i draws noise stream i of it
