@@ -159,7 +159,12 @@ _ADAM_MOMENTS = ("exp_avg", "exp_avg_sq")  # per-element Adam state; its "step" 
 # ============================================================================ config
 @dataclass(frozen=True)
 class C51Config:
-    """Hyper-parameters of the independent C51 learners (see the module docstring for sources)."""
+    """Hyper-parameters of the independent C51 learners (see the module docstring for sources).
+
+    cell_features: 0 = the paper's network (the flat observation -> A*K logits); F > 0 = one
+    network shared by the actions, applied to each action's own F features (the observation
+    is the (A, F) table, flattened): features -> hidden -> K logits of that action.
+    """
 
     hidden: tuple[int, ...] = (128, 64)
     n_atoms: int = 51
@@ -181,6 +186,7 @@ class C51Config:
     epsilon_decay_steps: int = 0
     learning_starts: int = 1000
     train_every: int = 1
+    cell_features: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -216,6 +222,9 @@ class C51Config:
                 errs.append(f"{name} must be in [0, 1]")
         if self.epsilon_decay_steps < 0 or self.learning_starts < 0 or self.train_every < 1:
             errs.append("epsilon_decay_steps, learning_starts must be >= 0 and train_every >= 1")
+        if isinstance(self.cell_features, bool) or int(self.cell_features) != self.cell_features \
+                or self.cell_features < 0:
+            errs.append(f"cell_features must be an integer >= 0, got {self.cell_features!r}")
         if errs:
             raise ValueError("invalid C51Config: " + "; ".join(errs))
 
@@ -358,17 +367,27 @@ class BatchedC51:
         self.seed = int(seed)
         cfg = self.config
         k, n = cfg.n_atoms, self.n_agents
-        self.layer_sizes = (self.obs_dim, *cfg.hidden, self.n_actions * k)
+        # Per-action networks: the rows of the trunk are (sample, action) pairs, and the output
+        # layer is the action-major layout of ONE shared action (out_actions = 1).
+        self.cells = cfg.cell_features > 0
+        if self.cells and self.obs_dim != self.n_actions * cfg.cell_features:
+            raise ValueError(f"with cell_features={cfg.cell_features} the observation is "
+                             f"{self.n_actions} x {cfg.cell_features} = "
+                             f"{self.n_actions * cfg.cell_features} values, got obs_dim "
+                             f"{self.obs_dim}")
+        self.out_actions = 1 if self.cells else self.n_actions
+        in_dim = cfg.cell_features if self.cells else self.obs_dim
+        self.layer_sizes = (in_dim, *cfg.hidden, self.out_actions * k)
 
         # --- initialisation on CPU with one private generator per row (same weights on every
         # device, and for an agent whatever the other rows are).
         # Hidden layer l: weight (N, in, out), bias (N, 1, out) for baddbmm.
         # Output layer, stored action-major: weight (N, A, H, K), bias (N, A, K), so that the
         # (H, K) block of one action is contiguous (cheap index_select of the taken actions).
-        sizes = (self.obs_dim, *cfg.hidden)
+        sizes = (in_dim, *cfg.hidden)
         weights = [torch.empty(n, fi, fo, dtype=torch.float64)
                    for fi, fo in zip(sizes[:-1], sizes[1:])]
-        w_out = torch.empty(n, self.n_actions, sizes[-1], k, dtype=torch.float64)
+        w_out = torch.empty(n, self.out_actions, sizes[-1], k, dtype=torch.float64)
         for j, agent in enumerate(self.agents):
             g = torch.Generator().manual_seed(agent_init_seed(self.seed, agent))
             for w in weights:
@@ -378,14 +397,14 @@ class BatchedC51:
         params = []
         for w in weights:
             params += [w, torch.zeros(n, 1, w.shape[2], dtype=torch.float64)]
-        params += [w_out, torch.full((n, self.n_actions, k), -0.2, dtype=torch.float64)]
+        params += [w_out, torch.full((n, self.out_actions, k), -0.2, dtype=torch.float64)]
         self.params = [nn.Parameter(p.to(device=self.device, dtype=dtype)) for p in params]
         # Target networks: same tensors except the output layer, kept in the plain
         # (N, H, A*K) / (N, 1, A*K) layout, both views of ONE tensor (N, H+1, A*K) whose last
         # row is the bias, so that the full target forward is a single bmm with a ones column
         # appended to the input (no separate bias pass over the N*B*A*K logits).
         hdim = sizes[-1]
-        self._target_out = torch.empty(n, hdim + 1, self.n_actions * k, device=self.device,
+        self._target_out = torch.empty(n, hdim + 1, self.out_actions * k, device=self.device,
                                        dtype=dtype)
         self.target_params = [p.detach().clone() for p in self.params[:-2]] + [
             self._target_out[:, :hdim], self._target_out[:, hdim:]]
@@ -414,23 +433,29 @@ class BatchedC51:
         """Hidden layers: x (N, B, obs_dim) -> last hidden activation (N, B, H)."""
         h = x
         for li in range(len(self.layer_sizes) - 2):
-            h = torch.relu(torch.baddbmm(params[2 * li + 1], h, params[2 * li]))
+            h = torch.baddbmm(params[2 * li + 1], h, params[2 * li]).relu_()  # in place: no copy
         return h
+
+    def _rows(self, x: torch.Tensor) -> torch.Tensor:
+        """The trunk's input rows: x itself, or (N, B*A, F), one row per (sample, action)."""
+        if not self.cells:
+            return x
+        return x.reshape(x.shape[0], -1, self.config.cell_features)
 
     def _logits(self, params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
         """All logits: x (N, B, obs_dim) -> (N, B, A, K), for online or target parameters."""
-        h = self._trunk(params, x)                                    # (N, B, H)
-        n, bsz = h.shape[:2]
-        if params is self.target_params:  # (N, B, H+1) @ (N, H+1, A*K), bias folded in
-            h1 = torch.cat([h, torch.ones(n, bsz, 1, device=h.device, dtype=h.dtype)], dim=-1)
-            out = torch.bmm(h1, self._target_out)
-            return out.view(n, bsz, self.n_actions, self.config.n_atoms)
-        if params[-2].dim() == 3:  # plain layout (N, H, A*K)
-            out = torch.baddbmm(params[-1], h, params[-2])
-            return out.view(n, bsz, self.n_actions, self.config.n_atoms)
-        # online layout (N, A, H, K): (N, 1, B, H) @ (N, A, H, K) -> (N, A, B, K)
-        out = torch.matmul(h.unsqueeze(1), params[-2]) + params[-1].unsqueeze(2)
-        return out.transpose(1, 2)
+        n, bsz = x.shape[:2]
+        shape = (n, bsz, self.n_actions, self.config.n_atoms)
+        h = self._trunk(params, self._rows(x))                        # (N, B', H)
+        rows = h.shape[1]
+        if params is self.target_params:  # (N, B', H+1) @ (N, H+1, A'*K), bias folded in
+            h1 = torch.cat([h, torch.ones(n, rows, 1, device=h.device, dtype=h.dtype)], dim=-1)
+            return torch.bmm(h1, self._target_out).view(shape)
+        if params[-2].dim() == 3:  # plain layout (N, H, A'*K)
+            return torch.baddbmm(params[-1], h, params[-2]).view(shape)
+        # online layout (N, A', H, K): (N, 1, B', H) @ (N, A', H, K) -> (N, A', B', K)
+        out = (torch.matmul(h.unsqueeze(1), params[-2]) + params[-1].unsqueeze(2)).transpose(1, 2)
+        return out.reshape(shape) if self.cells else out
 
     def _chosen_logits(self, params: Sequence[torch.Tensor], x: torch.Tensor,
                        actions: torch.Tensor) -> torch.Tensor:
@@ -440,6 +465,12 @@ class BatchedC51:
         if not self.chosen_logits_only:
             full = self._logits(params, x)                            # (N, B, A, K)
             return full.gather(2, actions[:, :, None, None].expand(n, bsz, 1, k)).squeeze(2)
+        if self.cells:  # the taken action's features through the shared network
+            f = self.config.cell_features
+            x = x.view(n, bsz, self.n_actions, f).gather(
+                2, actions[:, :, None, None].expand(n, bsz, 1, f)).squeeze(2)
+            h = self._trunk(params, x)                                # (N, B, H)
+            return torch.baddbmm(params[-1], h, params[-2].squeeze(1))
         h = self._trunk(params, x)                                    # (N, B, H)
         hdim = h.shape[-1]
         rows = (torch.arange(n, device=x.device)[:, None] * self.n_actions + actions).reshape(-1)
@@ -538,6 +569,11 @@ class BatchedC51:
         n, bsz = rewards.shape
         k = cfg.n_atoms
         logits = self._logits(self.target_params, next_obs)           # (N, B, A, K)
+        if self.cells:  # logits far below 0 are common here: exp would underflow (slowly)
+            p = torch.softmax(logits, dim=-1)
+            a_star = self._expected(p).masked_fill(~next_masks, float("-inf")).argmax(dim=-1)
+            p_star = p.gather(2, a_star[:, :, None, None].expand(n, bsz, 1, k)).squeeze(2)
+            return self._project(rewards, p_star, dones)
         # softmax(logits) @ z for all actions from ONE exp pass: e = exp(logits), then
         # e @ [z, 1] gives numerator and normaliser of every action together (softmax needs
         # no max-subtraction while exp neither overflows nor underflows to a tiny sum).  An
@@ -558,6 +594,10 @@ class BatchedC51:
         a_star = q.masked_fill(~next_masks, float("-inf")).argmax(dim=-1)  # (N, B)
         e_star = e.gather(2, a_star[:, :, None, None].expand(n, bsz, 1, k)).squeeze(2)
         p_star = e_star / den.gather(2, a_star[:, :, None])          # (N, B, K), sums to 1
+        return self._project(rewards, p_star, dones)
+
+    def _project(self, rewards, p_star, dones) -> torch.Tensor:
+        cfg = self.config
         discount = cfg.gamma * (~dones).to(self.dtype)
         tz = cfg.reward_scale * rewards[..., None] + discount[..., None] * self.support
         return categorical_projection(tz, p_star, cfg.v_min, cfg.v_max)

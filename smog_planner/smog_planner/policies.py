@@ -419,9 +419,10 @@ class LearnedPolicy(Policy):
     """The trained independent C51 learners (smog_planner.c51.BatchedC51), one per drone.
 
     Observations are encoded exactly as the env encodes them (observation.encode_state with
-    positions = cell centres); epsilon = 0 is the greedy evaluation policy.  Each drone
-    explores from its own Generator, default_rng([seed, episode, step, agent index]);
-    inactive drones land.
+    positions = cell centres), or, for learners with cell features (C51Config.cell_features),
+    as features.CellFeatures computes them (those plan with x_b); epsilon = 0 is the greedy
+    evaluation policy.  Each drone explores from its own Generator, default_rng([seed,
+    episode, step, agent index]); inactive drones land.
     """
 
     name = 'greedy'
@@ -432,9 +433,14 @@ class LearnedPolicy(Policy):
         self.learner = learner
         self.epsilon = float(epsilon)
         self.seed = _check_seed(seed)
+        self.features = None
+        if learner.config.cell_features:
+            from .features import features_for
+            self.features = features_for(learner)
+            self.needs_background = True
 
     def observations(self, view: TeamView) -> np.ndarray:
-        return view_observations(view)
+        return view_observations(view) if self.features is None else self.features(view)
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
         lr = self.learner

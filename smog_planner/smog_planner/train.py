@@ -100,6 +100,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
+from smog_assimilator.blue import BlueParams
 from smog_common.mission import random_start_cells
 from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
 from smog_drone_sim.plume import scenario_from
@@ -108,6 +109,7 @@ from smog_drone_sim.scenario import mission_background
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
+from .features import N_FEATURES, CellFeatures
 from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import (
@@ -117,6 +119,7 @@ from .policies import (
     LearnedPolicy,
     RandomNavigation,
     run_episode,
+    view_from_env,
 )
 from .replay import MultiAgentReplayBuffer
 from .train_config import (
@@ -181,20 +184,27 @@ def _print(s: str) -> None:
 
 class _Team:
     """The env seen as N fixed rows: observations and masks of all drones, landed ones
-    keeping the last observation they got (see "Landed drones" in the module doc)."""
+    keeping the last observation they got (see "Landed drones" in the module doc).
 
-    def __init__(self, env: SmogParallelEnv):
-        self.env = env
+    features: None for the env's observations, else features.CellFeatures (computed from
+    the slot's TeamView). reward_norm: rewards divided by the episode's mean(sigma(x_b)).
+    """
+
+    def __init__(self, env: SmogParallelEnv, features=None, reward_norm: bool = False):
+        self.env, self.features, self.reward_norm = env, features, reward_norm
         self.agents = list(env.possible_agents)
         n = len(self.agents)
         self.land = env.n_actions - 1
-        self.obs = np.zeros((n, obs_dim(env.grid.n, n)), np.float32)
+        width = obs_dim(env.grid.n, n) if features is None else env.n_actions * N_FEATURES
+        self.obs = np.zeros((n, width), np.float32)
         self.mask = np.zeros((n, env.n_actions), np.bool_)
+        self.scale = 1.0
 
     def _take(self, obs_dict) -> None:
+        feats = None if self.features is None else self.features(view_from_env(self.env))
         for i, a in enumerate(self.agents):
             if a in obs_dict:
-                self.obs[i] = obs_dict[a]["observation"]
+                self.obs[i] = obs_dict[a]["observation"] if feats is None else feats[i]
                 self.mask[i] = obs_dict[a]["action_mask"].astype(np.bool_)
 
     def reset(self, start_cells: Sequence[int], episode: int) -> None:
@@ -203,6 +213,9 @@ class _Team:
         run, whose env is new, continues the count too)."""
         self.env.episode = episode - 1
         obs, _ = self.env.reset(options={"start_cells": start_cells})
+        if self.reward_norm:
+            m = self.env.config
+            self.scale = float(BlueParams(alpha=m.alpha, delta=m.delta).sigma(self.env.x_b).mean())
         self._take(obs)
 
     def live(self) -> np.ndarray:
@@ -219,7 +232,7 @@ class _Team:
         r, done, tr = np.zeros(n, np.float32), ~live, np.zeros(n, np.bool_)
         for i, a in enumerate(self.agents):
             if live[i]:
-                r[i], done[i], tr[i] = rew[a], term[a], trunc[a]
+                r[i], done[i], tr[i] = rew[a] / self.scale, term[a], trunc[a]
         return r, done, tr, next(iter(infos.values()))
 
 
@@ -399,8 +412,10 @@ class Setup:
             c51, rule = BatchedC51.load(cfg.init_checkpoint).config, f"of {cfg.init_checkpoint}"
         else:
             c51, rule = c51_config(cfg, x_b, env.grid.resolution)
-        s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env), eval_env, c51, rule, seeds, t_start,
-                eval_scenarios)
+        m = cfg.mission
+        feats = CellFeatures(m.alpha, m.delta, m.v0) if c51.cell_features else None
+        s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env, feats, cfg.reward_norm), eval_env,
+                c51, rule, seeds, t_start, eval_scenarios)
         s._log(log)
         return s
 

@@ -1,4 +1,4 @@
-"""The offline trainer's configuration: TrainConfig, its presets (quick, paper) and the C51
+"""The offline trainer's configuration: TrainConfig, its presets (quick, paper, cells) and the C51
 support each reward scheme needs. The trainer itself is train.py."""
 from __future__ import annotations
 
@@ -42,6 +42,9 @@ class TrainConfig:
     scenario: the truth field (smog_drone_sim.plume.scenario_from: '' = the FFT07 surrogate).
     init_checkpoint: start from this BatchedC51 checkpoint (its weights, optimiser and
       counters; an empty replay buffer) instead of fresh weights.
+    reward_norm: learn from each episode's rewards divided by mean(sigma(x_b)) of its plume
+      (DA schemes), so that returns mean the same on weak and strong plumes; the atoms'
+      support is then [-1, 2] ([-2, 2] for bias none). The reported returns stay in ppm.
     """
 
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -60,6 +63,7 @@ class TrainConfig:
     preset: str = "custom"
     scenario: str = ""
     init_checkpoint: str = ""
+    reward_norm: bool = False
 
     def __post_init__(self):
         if isinstance(self.mission, dict):
@@ -137,11 +141,33 @@ def _paper() -> TrainConfig:
                        eval_episodes=10, checkpoint_every=5000, out="runs/paper", preset="paper")
 
 
-PRESETS: dict[str, Callable[[], TrainConfig]] = {"quick": _quick, "paper": _paper}
+#: The improved learner (DA-IQL-Cells): one network shared by the actions over each
+#: action's features (features.py) instead of the paper's map input; Adam at 2.5e-4 with
+#: epsilon decaying 1 -> 0.05 over the first 1e4 steps (the paper: 1e-5, constant 0.1), a
+#: target refreshed every 250 updates (the paper: 3), batch 64 and a 2e4 buffer (an
+#: observation is 101 x 13 values).  experiments.py measures each choice (`ablations`).
+CELLS_C51 = dict(cell_features=13, hidden=(64, 64), lr=2.5e-4, batch_size=64,
+                 buffer_capacity=20_000, learning_starts=1000, epsilon_start=1.0,
+                 epsilon_end=0.05, epsilon_decay_steps=10_000, target_update_period=250)
+
+
+def _cells() -> TrainConfig:
+    """The improved learner on the default mission's fleet (3 drones, 2000 m, alpha 0.3),
+    trained on the training plumes of the family (a plume per episode) with the bounded
+    difference rewards normalised per plume, evaluated on held-out plumes: 3e4 steps."""
+    return TrainConfig(mission=MissionConfig(scheme="difference_bounded"), total_steps=30_000,
+                       c51=dict(CELLS_C51), eval_every=1000, eval_episodes=10,
+                       checkpoint_every=5000, out="runs/cells", preset="cells",
+                       scenario="plume:train", reward_norm=True)
+
+
+PRESETS: dict[str, Callable[[], TrainConfig]] = {"quick": _quick, "paper": _paper,
+                                                 "cells": _cells}
 
 
 def preset(name: str, **changes) -> TrainConfig:
-    """A labelled preset ('quick' | 'paper'), with TrainConfig fields replaced by `changes`."""
+    """A labelled preset ('quick' | 'paper' | 'cells'), with TrainConfig fields replaced by
+    `changes`."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return PRESETS[name]().replace(**changes)
@@ -160,11 +186,19 @@ def support_for(mission: MissionConfig, x_b, resolution: float, gamma: float
     return lo, 2.0 * s, f"DA: [{lo / s:g}, 2] x mean(sigma_b) = {s:.4g} ppm"
 
 
+def _normalised_support(mission: MissionConfig) -> tuple[float, float, str]:
+    lo = -2.0 if mission.bias == "none" else -1.0
+    return lo, 2.0, f"DA, rewards / mean(sigma_b) of each episode: [{lo:g}, 2]"
+
+
 def c51_config(cfg: TrainConfig, x_b, resolution: float) -> tuple[C51Config, str]:
     """The learners' C51Config: the preset's overrides, with the support of `support_for`
     unless v_min / v_max are given; and the rule that set the support."""
     base = C51Config(**cfg.c51)
     if "v_min" in cfg.c51 or "v_max" in cfg.c51:
         return base, "given"
-    lo, hi, rule = support_for(cfg.mission, x_b, resolution, base.gamma)
+    if cfg.reward_norm and not cfg.mission.scheme.startswith("gt_"):
+        lo, hi, rule = _normalised_support(cfg.mission)
+    else:
+        lo, hi, rule = support_for(cfg.mission, x_b, resolution, base.gamma)
     return base.replace(v_min=lo, v_max=hi), rule

@@ -448,6 +448,52 @@ def test_chosen_logits_path_equals_full_logits_path():
         assert torch.allclose(g1, g2, atol=1e-12)
 
 
+def test_cell_network_is_one_network_applied_to_each_actions_features():
+    f = 4
+    cfg = C51Config(cell_features=f, hidden=(8, 6))
+    m = BatchedC51(N, A * f, A, cfg, seed=3)
+    x = torch.randn(N, 5, A * f)
+    for target in (False, True):
+        logits = m._logits(m.target_params if target else m.params, x)     # (N, B, A, K)
+        for i in range(N):
+            net = m.agent_network(i, target)                                  # F -> K
+            ref = net(x[i].view(5 * A, f)).view(5, A, -1)
+            assert torch.allclose(logits[i], ref, atol=1e-6)
+    # an action's logits depend on its own features only
+    y = x.clone()
+    y.view(N, 5, A, f)[:, :, 2] += 1.0
+    d = (m._logits(m.params, y) - m._logits(m.params, x)).abs().sum(-1)
+    others = [a for a in range(A) if a != 2]
+    assert d[:, :, 2].sum() > 0 and (d[:, :, others] == 0).all()
+    with pytest.raises(ValueError, match="obs_dim"):
+        BatchedC51(N, A * f + 1, A, cfg)
+
+
+def test_cell_network_chosen_path_and_learning_equal_the_full_path(tmp_path):
+    f = 3
+    rng = np.random.default_rng(8)
+    b = random_batch(rng, d=A * f)
+    out = []
+    for chosen in (True, False):
+        m = BatchedC51(N, A * f, A, C51Config(cell_features=f, hidden=(8,)), seed=2,
+                       dtype=torch.float64)
+        m.chosen_logits_only = chosen
+        loss = m.loss(b)
+        loss.sum().backward()
+        out.append((loss.detach(), [p.grad.clone() for p in m.params]))
+    assert torch.allclose(out[0][0], out[1][0], atol=1e-12)
+    for g1, g2 in zip(out[0][1], out[1][1]):
+        assert torch.allclose(g1, g2, atol=1e-12)
+    m = BatchedC51(N, A * f, A, C51Config(cell_features=f, hidden=(8,)), seed=2)
+    for _ in range(3):
+        m.update(random_batch(rng, d=A * f))
+    m.save(str(tmp_path / "c.pt"))
+    back = BatchedC51.load(str(tmp_path / "c.pt"))
+    assert back.config.cell_features == f
+    x = rng.normal(size=(N, A * f)).astype(np.float32)
+    np.testing.assert_array_equal(back.q_values(x), m.q_values(x))
+
+
 @pytest.mark.parametrize("clip", [None, ("per_variable", 0.05), ("per_agent_global", 0.1)])
 def test_batched_update_equals_independent_learners(clip):
     kw = {} if clip is None else dict(gradient_clipping=clip[1], gradient_clipping_mode=clip[0])

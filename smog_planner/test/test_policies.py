@@ -103,9 +103,10 @@ def test_view_from_env_is_the_env_state():
     assert not view.x_a.flags.writeable
     # The learned policy sees exactly what the env hands its agents.
     obs = env._observations(env.possible_agents)
-    enc = LearnedPolicy(None).observations(view)
-    np.testing.assert_array_equal(enc, np.stack([obs[a]['observation']
-                                                 for a in env.possible_agents]))
+    want = np.stack([obs[a]['observation'] for a in env.possible_agents])
+    from smog_planner.c51 import BatchedC51
+    enc = LearnedPolicy(BatchedC51(3, want.shape[1], env.n_actions)).observations(view)
+    np.testing.assert_array_equal(enc, want)
 
 
 def test_view_from_state_applies_the_budget_rule():

@@ -1,0 +1,334 @@
+"""The paper's experiments, and a benchmark that tells planners apart, one command each.
+
+    python -m smog_planner.experiments table   --preset quick  # paper Table II + our planners
+    python -m smog_planner.experiments budgets --preset quick  # paper Fig. 4 (2 drones)
+    python -m smog_planner.experiments curves  --preset quick  # paper Fig. 3 (1 and 2 drones)
+    python -m smog_planner.experiments hard    --preset quick  # tight budgets, noisy sensor,
+                                                               # training vs held-out plumes
+    python -m smog_planner.experiments ablations --preset quick  # what makes DA-IQL-Cells
+    ... --preset paper (the paper's protocol: 1e5 steps, 5 runs)   --out DIR
+    ... --workers N (local processes)  |  --ray ADDRESS (a Ray cluster; 'local' starts one)
+
+Each command writes into --out (default runs/experiments/<command>-<preset>): results.csv
+(one row per method, setting, plume set and seed), summary.csv and summary.md (means with
+95 % Student-t CIs over seeds), PNG plots, and per training job runs/<job>/ (metrics.csv,
+checkpoint.pt, TensorBoard events in tb/). Jobs are keyed by (method, setting, seed) under
+jobs/ (sweep.py): a rerun of an interrupted command runs only what is missing.
+
+The protocol, where the paper leaves it open:
+* "seed" s is one replicate: a training run with learner seed s (learned methods) and an
+  evaluation block of `eval_episodes` episodes whose start cells come from env.reset(seed=
+  EVAL_SEED0 + 100 s + j), a stream the training episodes never draw from (held-out start
+  cells). CIs are over seeds, of each seed's mean over its block.
+* Plume sets: 'fft07' (the paper's map) or, for a family setting, episode j of seed s flies
+  training plume (s E + j) mod 200 and held-out plume (s E + j) mod 50 (family.py),
+  reported separately. Learned methods train on the training plumes only.
+* Metrics per episode: MAE(x_a) / MAE(x_b) (`ratio`), and MAE(x_a), MAE(x_b) in ppm.
+* Sensor noise: NOISE_PPM = 1.0 ppm, the 1-sigma reading of a portable photoionization
+  detector whose datasheet accuracy is "+-2 ppm or 10 % of reading" (RAE Systems MiniRAE
+  3000, 0-2000 ppm isobutylene-equivalent, taken as 2 sigma); BLUE's v0 is its square. The
+  paper's case is noiseless (v0 = 0).
+* Methods: the paper's (DA/GT x Diff/Equal, random) with its C51 (Table I) and our
+  planners (lawnmower, greedy_variance, greedy_variance_per_m), plus DA-IQL-DiffBounded, the
+  bounded reading of eq. 6 (credit.difference_contributions), and the improved learner
+  DA-IQL-Cells (features.py, train_config.CELLS_C51) with its ablations (`ablations`):
+  the literal eq. 6, no reward normalisation, no training (the initial network on the
+  features), and the paper's network and input with the improved schedule.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from smog_common.mission import MissionConfig
+from smog_drone_sim.family import family_plume, family_seeds
+from smog_drone_sim.plume import fft07_surrogate
+
+from . import sweep
+from .env import SmogParallelEnv
+from .policies import LearnedPolicy, make_policy, run_episode
+from .train_config import CELLS_C51
+
+NOISE_PPM = 1.0
+EVAL_SEED0 = 10_000
+PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
+
+
+@dataclass(frozen=True)
+class Learned:
+    """A learned method: reward scheme, network and schedule ('preset': the preset's C51,
+    the paper's Table I in `paper`; 'cells': train_config.CELLS_C51), reward normalisation,
+    and whether it trains at all (untrained: the initial weights, a reference)."""
+
+    scheme: str
+    c51: str = 'preset'
+    reward_norm: bool = False
+    trained: bool = True
+
+    def c51_overrides(self, preset: Preset) -> dict:
+        if self.c51 == 'preset':
+            return dict(preset.c51)
+        cells = dict(CELLS_C51)
+        if self.c51 == 'cells':
+            return cells
+        # 'paper_net': the paper's network and input with the cells schedule
+        return {k: v for k, v in cells.items() if k != 'cell_features'}
+
+
+LEARNED = {
+    'DA-IQL-Diff': Learned('difference'),
+    'DA-IQL-DiffBounded': Learned('difference_bounded'),
+    'DA-IQL-Equal': Learned('equal_split'),
+    'GT-IQL-Diff': Learned('gt_difference'),
+    'GT-IQL-Equal': Learned('gt_equal_split'),
+    # the improved learner and its ablations
+    'DA-IQL-Cells': Learned('difference_bounded', 'cells', reward_norm=True),
+    'Cells-literal-diff': Learned('difference', 'cells', reward_norm=True),
+    'Cells-no-norm': Learned('difference_bounded', 'cells'),
+    'Cells-untrained': Learned('difference_bounded', 'cells', reward_norm=True, trained=False),
+    'PaperNet-tuned': Learned('difference_bounded', 'paper_net', reward_norm=True),
+}
+PAPER_METHODS = ('DA-IQL-Diff', 'DA-IQL-Equal', 'GT-IQL-Diff', 'GT-IQL-Equal')
+ABLATIONS = ('DA-IQL-Cells', 'Cells-literal-diff', 'Cells-no-norm', 'Cells-untrained',
+             'PaperNet-tuned')
+# paper Table II, "Initial mean simulation error" (ppm) by alpha
+PAPER_INITIAL_ERROR = {0.1: 1.111, 0.3: 2.154, 0.5: 5.077, 0.7: 8.072}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One mission of a benchmark: fleet, budget, background error, sensor, plumes."""
+
+    name: str
+    n_drones: int = 3
+    budget: float = 2000.0
+    alpha: float = 0.3
+    noise: float = 0.0          # sensor noise std (ppm); BLUE's v0 = noise^2
+    plumes: str = 'fft07'       # 'fft07' | 'family'
+
+    def mission(self, scheme: str = 'difference') -> MissionConfig:
+        return MissionConfig(n_drones=self.n_drones, budgets=self.budget, alpha=self.alpha,
+                             sensor_noise=self.noise, v0=self.noise ** 2, scheme=scheme)
+
+    @property
+    def plume_sets(self) -> tuple[str, ...]:
+        return ('fft07',) if self.plumes == 'fft07' else ('train', 'heldout')
+
+
+@dataclass(frozen=True)
+class Preset:
+    """How big a run is. quick: what CI-sized machines finish in minutes (named in every
+    output); paper: the paper's protocol (1e5 steps, 5 runs, Table I C51)."""
+
+    name: str
+    seeds: int
+    steps: int
+    eval_episodes: int
+    eval_every: int             # curves only
+    c51: dict
+
+
+PRESETS = {
+    'quick': Preset('quick', seeds=2, steps=3000, eval_episodes=6, eval_every=500,
+                    c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
+                             lr=1e-4)),
+    'paper': Preset('paper', seeds=5, steps=100_000, eval_episodes=10, eval_every=1000, c51={}),
+}
+
+
+def _table_settings() -> list[Setting]:
+    return [Setting(f'paper-3x2000-a{a}', alpha=a) for a in (0.1, 0.3, 0.5, 0.7)]
+
+
+def _budget_settings() -> list[Setting]:
+    return [Setting(f'paper-2x{b}', n_drones=2, budget=float(b)) for b in (1000, 2000, 3000, 4000)]
+
+
+def _hard_settings() -> list[Setting]:
+    return [Setting(f'hard-{n}x{b}-noise', n_drones=n, budget=float(b), noise=NOISE_PPM,
+                    plumes='family') for n in (2, 3) for b in (500, 1000)]
+
+
+COMMANDS = {
+    # command: (settings, methods)
+    'table': (_table_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-DiffBounded',
+                                                           'DA-IQL-Cells')),
+    'budgets': (_budget_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-Cells',)),
+    'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
+    'ablations': (lambda: [s for s in _hard_settings() if s.name in ('hard-2x1000-noise',
+                                                                      'hard-3x500-noise')],
+                  ('greedy_variance_per_m',) + ABLATIONS),
+    'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
+               PAPER_METHODS + ('DA-IQL-Cells',)),
+}
+
+
+# ------------------------------------------------------------------------------ one job
+def _episodes(setting: Setting, seed: int, count: int):
+    """(reset seed, {plume set: scenario}) of the evaluation block of a seed."""
+    out = []
+    for j in range(count):
+        k = seed * count + j
+        sc = ({'fft07': fft07_surrogate()} if setting.plumes == 'fft07' else
+              {'train': family_plume('train', k % len(family_seeds('train'))),
+               'heldout': family_plume('heldout', k % len(family_seeds('heldout')))})
+        out.append((EVAL_SEED0 + 100 * seed + j, sc))
+    return out
+
+
+def evaluate_policy(policy, setting: Setting, seed: int, count: int) -> dict[str, Any]:
+    """{plume set: {ratio, mae_a, mae_b: lists over the block's episodes}}."""
+    env = SmogParallelEnv(setting.mission())
+    res: dict[str, dict[str, list]] = {p: {'ratio': [], 'mae_a': [], 'mae_b': []}
+                                        for p in setting.plume_sets}
+    for reset_seed, scenarios in _episodes(setting, seed, count):
+        for pset, sc in scenarios.items():
+            m = run_episode(env, policy, seed=reset_seed, options={'scenario': sc})
+            if m['illegal_actions']:
+                raise RuntimeError(f'{policy.name} made {m["illegal_actions"]} illegal moves')
+            r = res[pset]
+            r['mae_a'].append(m['mae_analysis'])
+            r['mae_b'].append(m['mae_background'])
+            r['ratio'].append(m['mae_analysis'] / m['mae_background'])
+    return res
+
+
+def run_job(job: sweep.Job) -> dict[str, Any]:
+    """One (method, setting, seed): train if the method learns, then evaluate."""
+    p = job.params
+    setting = Setting(**p['setting'])
+    out: dict[str, Any] = {}
+    if job.method in LEARNED:
+        net, out['training'] = _train(job, setting, LEARNED[job.method])
+        policy = LearnedPolicy(net)
+    else:
+        m = setting.mission()
+        kw = ({'seed': job.seed} if job.method in ('random', 'lawnmower') else
+              {'alpha': m.alpha, 'delta': m.delta, 'v0': m.v0})
+        policy = make_policy(job.method, **kw)
+    out['eval'] = evaluate_policy(policy, setting, job.seed, p['eval_episodes'])
+    return out
+
+
+def _train(job: sweep.Job, setting: Setting, method: Learned):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from .c51 import BatchedC51
+    from .train import read_metrics, train
+    from .train_config import TrainConfig
+
+    p = job.params
+    run_dir = os.path.join(p['out'], 'runs', job.key)
+    cfg = TrainConfig(mission=setting.mission(method.scheme),
+                      total_steps=p['steps'] if method.trained else 0, c51=p['c51'],
+                      reward_norm=method.reward_norm,
+                      eval_every=p.get('eval_every') or p['steps'],
+                      eval_episodes=p['train_eval_episodes'],
+                      checkpoint_every=max(p['steps'] // 4, 1), baselines=False,
+                      out=run_dir, seed=job.seed, preset=p['preset'],
+                      scenario='plume:train' if setting.plumes == 'family' else '')
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, 'train.log'), 'a') as logf:
+        def log(s):
+            logf.write(s + '\n')
+            logf.flush()
+        resume = os.path.exists(os.path.join(run_dir, 'trainer_state.json'))
+        summary = train(cfg, resume=resume, overwrite=not resume, log=log)
+    rows = read_metrics(os.path.join(run_dir, 'metrics.csv'))
+    tb = SummaryWriter(os.path.join(run_dir, 'tb'))
+    for r in rows:
+        for k in ('eval_mae_mean', 'loss', 'mean_return', 'epsilon'):
+            if math.isfinite(r[k]):
+                tb.add_scalar(k.replace('_', '/', 1), r[k], int(r['step']))
+    tb.close()
+    curve = {'step': [int(r['step']) for r in rows],
+             'eval_mae_mean': [r['eval_mae_mean'] for r in rows]}
+    return (BatchedC51.load(summary['checkpoint']),
+            {'wall_s': summary['wall_time_s'], 'updates': summary['train_steps'],
+             'curve': curve})
+
+
+# ------------------------------------------------------------------------------ a command
+def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
+    settings, methods = COMMANDS[command]
+    jobs = []
+    for s in settings():
+        for m in methods:
+            params = {'setting': dataclasses.asdict(s), 'eval_episodes': preset.eval_episodes}
+            if m in LEARNED:
+                params.update(steps=preset.steps, c51=LEARNED[m].c51_overrides(preset),
+                              preset=preset.name,
+                              out=os.path.abspath(out), train_eval_episodes=preset.eval_episodes,
+                              eval_every=preset.eval_every if command == 'curves' else 0)
+            for seed in range(preset.seeds):
+                jobs.append(sweep.Job(m, s.name, seed, params))
+    return jobs
+
+
+def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
+    """One row per (method, setting, plume set, seed): the seed's block means."""
+    rows = []
+    for rec in records.values():
+        job = rec['job']
+        for pset, r in rec['result']['eval'].items():
+            rows.append({'method': job['method'], 'setting': job['setting'], 'plumes': pset,
+                         'seed': job['seed'], 'episodes': len(r['ratio']),
+                         'ratio': float(np.mean(r['ratio'])), 'mae_a': float(np.mean(r['mae_a'])),
+                         'mae_b': float(np.mean(r['mae_b']))})
+    return rows
+
+
+def run_command(command: str, preset: str | Preset, out: str | None = None, workers=None,
+                ray_address: str | None = None, log=print) -> dict[str, str]:
+    """Run (or resume) one command's jobs and write its report; returns the files written.
+    preset: a name of PRESETS or a Preset."""
+    if command not in COMMANDS:
+        raise ValueError(f'unknown experiment {command!r}; choose one of {sorted(COMMANDS)}')
+    if not isinstance(preset, Preset):
+        if preset not in PRESETS:
+            raise ValueError(f'unknown preset {preset!r}; choose one of {sorted(PRESETS)}')
+        preset = PRESETS[preset]
+    preset_name = preset.name
+    out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}')
+    os.makedirs(out, exist_ok=True)
+    jobs = jobs_for(command, preset, out)
+    log(f'[experiments] {command}, preset {preset_name} ({preset.seeds} seeds, '
+        f'{preset.steps} training steps, {preset.eval_episodes} evaluation episodes per seed): '
+        f'{len(jobs)} jobs into {out}')
+    records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,
+                             log=log)
+    from .experiments_report import write_report
+    return write_report(command, preset, out, records)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m smog_planner.experiments',
+                                 description=__doc__.split('\n\n')[0])
+    ap.add_argument('command', choices=sorted(COMMANDS))
+    ap.add_argument('--preset', choices=sorted(PRESETS), default='quick')
+    ap.add_argument('--out', help='output folder (default runs/experiments/<command>-<preset>)')
+    ap.add_argument('--workers', type=int, help='local worker processes (default: one per core; '
+                    '0 runs in this process)')
+    ap.add_argument('--ray', metavar='ADDRESS', help="run the jobs on a Ray cluster ('local' "
+                    "starts one on this machine)")
+    a = ap.parse_args(argv)
+    try:
+        files = run_command(a.command, a.preset, a.out, a.workers, a.ray)
+    except (ValueError, RuntimeError) as e:
+        print(f'experiments: {e}', file=sys.stderr)
+        return 2
+    for k, v in files.items():
+        print(f'[experiments] {k}: {v}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""What an experiments command writes from its jobs' records: results.csv, summary.csv,
+summary.md (95 % CIs over seeds) and the plots. Pure: reads records, writes files."""
+from __future__ import annotations
+
+import os
+import subprocess
+
+import numpy as np
+
+from smog_common.atomic import write_atomic
+
+from . import sweep
+from .experiments import COMMANDS, PAPER_INITIAL_ERROR, Preset, Setting, result_rows
+
+VALUES = ('ratio', 'mae_a', 'mae_b')
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True,
+                              text=True, check=True, cwd=os.path.dirname(__file__)).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return 'unknown'
+
+
+def _cell(s: dict, v: str, fmt: str) -> str:
+    if s['n'] < 2:
+        return f'{s[v + "_mean"]:{fmt}}'
+    return f'{s[v + "_mean"]:{fmt}} [{s[v + "_lo"]:{fmt}}, {s[v + "_hi"]:{fmt}}]'
+
+
+def _order(names, wanted):
+    return [m for m in wanted if m in names]
+
+
+def write_report(command: str, preset: Preset, out: str, records: dict[str, dict]
+                 ) -> dict[str, str]:
+    rows = result_rows(records)
+    summary = sweep.summarise(rows, by=('setting', 'plumes', 'method'), values=VALUES)
+    files = {'results': os.path.join(out, 'results.csv'),
+             'summary_csv': os.path.join(out, 'summary.csv'),
+             'summary_md': os.path.join(out, 'summary.md'),
+             'plot': os.path.join(out, f'{command}.png')}
+    sweep.write_csv(files['results'], rows)
+    sweep.write_csv(files['summary_csv'], summary)
+    settings_fn, methods = COMMANDS[command]
+    settings = settings_fn()
+    md = [f'# {command} ({preset.name} preset)', '',
+          f'Command: `python -m smog_planner.experiments {command} --preset {preset.name}` '
+          f'at commit {_commit()}; {preset.seeds} seeds x {preset.eval_episodes} evaluation '
+          f'episodes (held-out start cells); learned methods: {preset.steps} training steps, '
+          f'C51 overrides {preset.c51 or "none (paper Table I)"}.' +
+          (' **Quick preset: a smoke-sized run, not the paper\'s protocol.**'
+           if preset.name == 'quick' else ''), '',
+          'Each cell: mean over seeds [95 % Student-t CI] of the per-seed mean over its '
+          'episodes. ratio = MAE(x_a) / MAE(x_b); MAE in ppm.', '']
+    by = {(s['setting'], s['plumes'], s['method']): s for s in summary}
+    for pset in dict.fromkeys(p for s in settings for p in s.plume_sets):
+        cols = [s for s in settings if pset in s.plume_sets]
+        md += [f'## Plumes: {pset}', '']
+        for v, title, fmt in (('ratio', 'MAE(x_a) / MAE(x_b)', '.4f'),
+                              ('mae_a', 'MAE(x_a) (ppm)', '.4f')):
+            md += [f'### {title}', '', '| method | ' + ' | '.join(c.name for c in cols) + ' |',
+                   '|---|' + '---|' * len(cols)]
+            if v == 'mae_a':
+                md.append('| initial error MAE(x_b) | ' + ' | '.join(
+                    _cell(by[(c.name, pset, methods[0])], 'mae_b', '.3f')
+                    if (c.name, pset, methods[0]) in by else '' for c in cols) + ' |')
+                if command == 'table':
+                    md.append('| initial error, paper Table II | ' + ' | '.join(
+                        f'{PAPER_INITIAL_ERROR.get(c.alpha, float("nan")):.3f}'
+                        for c in cols) + ' |')
+            for m in methods:
+                md.append(f'| {m} | ' + ' | '.join(
+                    _cell(by[(c.name, pset, m)], v, fmt) if (c.name, pset, m) in by else '-'
+                    for c in cols) + ' |')
+            md.append('')
+    if command == 'curves':
+        files['curves_csv'] = os.path.join(out, 'curves.csv')
+        md += _curves(records, settings, methods, files['curves_csv'], files['plot'])
+    else:
+        _bars(command, summary, settings, methods, files['plot'])
+    md += [f'![{command}]({os.path.basename(files["plot"])})', '']
+    write_atomic(files['summary_md'], '\n'.join(md))
+    return files
+
+
+def _curves(records, settings, methods, csv_path, png_path) -> list[str]:
+    """Eval MAE vs training step, mean +- std over seeds (paper Fig. 3)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    curves: dict[tuple, list] = {}
+    for rec in records.values():
+        j = rec['job']
+        c = rec['result']['training']['curve']
+        curves.setdefault((j['setting'], j['method']), []).append(c)
+    rows = []
+    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 4), squeeze=False)
+    for ax, s in zip(axes[0], settings):
+        for m in methods:
+            runs = curves.get((s.name, m), [])
+            if not runs:
+                continue
+            steps = runs[0]['step']
+            y = np.array([r['eval_mae_mean'] for r in runs])
+            mu, sd = y.mean(0), y.std(0)
+            for k, st in enumerate(steps):
+                rows.append({'setting': s.name, 'method': m, 'step': st, 'runs': len(runs),
+                             'eval_mae_mean': float(mu[k]), 'eval_mae_std': float(sd[k])})
+            ax.plot(steps, mu, label=m)
+            ax.fill_between(steps, mu - sd, mu + sd, alpha=0.2)
+        ax.set_title(f'{s.name}: {s.n_drones} drone(s), {s.budget:g} m, alpha {s.alpha}',
+                     fontsize=10)
+        ax.set_xlabel('training step')
+        ax.set_ylabel('eval MAE(x_a) (ppm), mean +- std over runs')
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_atomic(png_path, lambda f: fig.savefig(f, dpi=110, format='png'))
+    plt.close(fig)
+    sweep.write_csv(csv_path, rows)
+    return ['The learning curves (mean +- std over runs of the greedy policy\'s evaluation '
+            f'MAE): `{os.path.basename(csv_path)}`.', '']
+
+
+def _bars(command, summary, settings: list[Setting], methods, png_path) -> None:
+    """MAE(x_a)/MAE(x_b) per method and setting with 95 % CIs, one panel per plume set
+    (budgets: against the budget)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    psets = list(dict.fromkeys(p for s in settings for p in s.plume_sets))
+    fig, axes = plt.subplots(1, len(psets), figsize=(7 * len(psets), 4.5), squeeze=False)
+    by = {(s['setting'], s['plumes'], s['method']): s for s in summary}
+    for ax, pset in zip(axes[0], psets):
+        cols = [s for s in settings if pset in s.plume_sets]
+        width = 0.8 / len(methods)
+        for k, m in enumerate(methods):
+            pts = [(i, by[(c.name, pset, m)]) for i, c in enumerate(cols)
+                   if (c.name, pset, m) in by]
+            if not pts:
+                continue
+            x = np.array([i for i, _ in pts], float)
+            mu = np.array([s['ratio_mean'] for _, s in pts])
+            err = np.array([[s['ratio_mean'] - s['ratio_lo'] for _, s in pts],
+                            [s['ratio_hi'] - s['ratio_mean'] for _, s in pts]])
+            if command == 'budgets':
+                ax.errorbar([cols[int(i)].budget for i in x], mu, yerr=err, marker='o',
+                            capsize=3, label=m)
+            else:
+                ax.bar(x - 0.4 + (k + 0.5) * width, mu, width, yerr=err, capsize=2, label=m)
+        if command == 'budgets':
+            ax.set_xlabel('budget per drone (m)')
+        else:
+            ax.set_xticks(range(len(cols)), [c.name for c in cols], fontsize=8, rotation=10)
+        ax.set_yscale('log')
+        ax.set_ylabel('MAE(x_a) / MAE(x_b), mean [95 % CI]')
+        ax.set_title(f'{command}: plumes {pset}', fontsize=10)
+        ax.grid(True, axis='y', alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    write_atomic(png_path, lambda f: fig.savefig(f, dpi=110, format='png'))
+    plt.close(fig)

@@ -1,0 +1,95 @@
+"""What the improved learner sees: a table of features per (drone, action), not the map.
+
+The paper's observation is the analysis map x_a / max(x_a) with positions and budgets: a
+network must learn from it, for each of the 101 actions separately, where the information
+is and what it costs to get there. Here each action a of drone i gets F = N_FEATURES numbers
+that mean the same thing on every plume and in every cell, and one network shared by the
+actions scores them (c51.C51Config.cell_features): what it learns about one cell holds for
+all cells. For a cell c (distances d from the drone's cell, D the grid's diagonal):
+
+ 0 g_c / max g          variance reduction of one more reading at c (the greedy's score,
+                        GreedyVariance.variance_reductions), relative to the best legal cell
+ 1 g_c / sum_i P_ii     the same as a fraction of the map's remaining posterior variance
+ 2 (g/d)_c / max (g/d)  reduction per metre (the cost-aware greedy's score), relative
+ 3 d_c / D              how far
+ 4 d_c / budget         what share of the drone's remaining budget the move costs (<= 2)
+ 5 budget / D           the remaining budget (all rows; /10)
+ 6 G_c / max G          reduction available within 2 cells of c (what the next moves find)
+ 7 x_a_c / max x_a      the analysis there
+ 8 sqrt(P_cc / max P)   the posterior standard deviation there
+ 9 teammate distance    from c to the nearest other active drone's cell, / D (1: none)
+10 visits               readings already taken at c (min(count, 3) / 3)
+11 legal                1 if the move is affordable
+12 land                 1 on the land action's row (every other feature 0 there but 5)
+
+Maxima run over the drone's legal cells (1 where there are none). The features are a pure
+function of the TeamView and BLUE's parameters, so the env, the ROS policy node and any
+replay of a mission compute the same numbers.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from smog_common.grid import Grid
+
+from .policies import GreedyVariance, TeamView
+
+N_FEATURES = 13
+NEIGHBOURHOOD_CELLS = 2
+
+
+def _neighbourhood(grid: Grid) -> np.ndarray:
+    d = grid.distances_from(np.arange(grid.n)).reshape(grid.n, grid.n)
+    return (d <= NEIGHBOURHOOD_CELLS * grid.resolution * (1 + 1e-9)).astype(np.float64)
+
+
+class CellFeatures:
+    """features(view) -> (N, (n + 1) * N_FEATURES) float32 (module doc)."""
+
+    def __init__(self, alpha: float, delta: float, v0: float = 0.0):
+        self.greedy = GreedyVariance(alpha, delta, v0)
+        self._near: dict = {}
+
+    def __call__(self, view: TeamView) -> np.ndarray:
+        grid, n, N = view.grid, view.grid.n, view.n_drones
+        if grid not in self._near:
+            self._near = {grid: _neighbourhood(grid)}
+        g = np.clip(self.greedy.variance_reductions(view), 0.0, None)
+        total = max(float(np.clip(view.variance, 0.0, None).sum()), 1e-12)
+        around = self._near[grid] @ g
+        diag = float(np.hypot(grid.width, grid.height) * grid.resolution)
+        rel = lambda v, legal: v / max(float(v[legal].max()) if legal.any() else 0.0, 1e-12)  # noqa: E731
+        x_a = np.clip(view.x_a, 0.0, None)
+        sd = np.sqrt(np.clip(view.variance, 0.0, None) / max(float(view.variance.max()), 1e-12))
+        visits = np.minimum(np.bincount(view.observed_cells, minlength=n), 3) / 3.0
+        d_all = grid.distances_from(view.cells).reshape(N, n)
+        out = np.zeros((N, n + 1, N_FEATURES), np.float32)
+        for i in range(N):
+            legal = view.action_mask[i, :n]
+            d, budget = d_all[i], float(view.budgets[i])
+            others = [j for j in range(N) if j != i and view.active[j]]
+            f = out[i, :n]
+            f[:, 0] = rel(g, legal)
+            f[:, 1] = g / total
+            f[:, 2] = rel(g / np.maximum(d, grid.resolution), legal)
+            f[:, 3] = d / diag
+            f[:, 4] = np.minimum(d / max(budget, 1e-9), 2.0)
+            f[:, 6] = rel(around, legal)
+            f[:, 7] = x_a / max(float(x_a.max()), 1e-12)
+            f[:, 8] = sd
+            f[:, 9] = d_all[others].min(axis=0) / diag if others else 1.0
+            f[:, 10] = visits
+            f[:, 11] = legal
+            out[i, :, 5] = min(budget / diag, 10.0) / 10.0
+            out[i, n, 12] = 1.0
+        return out.reshape(N, -1)
+
+
+def features_for(net) -> CellFeatures:
+    """The features a cell-feature learner was trained on: BLUE's parameters of the mission
+    in its checkpoint's metadata (the trainer writes them)."""
+    m = net.metadata.get('mission')
+    if not m:
+        raise ValueError('a cell-feature C51 checkpoint needs its mission (alpha, delta, v0) '
+                         'in its metadata; this one has none')
+    return CellFeatures(m['alpha'], m['delta'], m['v0'])

@@ -1,0 +1,84 @@
+"""experiments: one command end to end on a micro preset, its files, resume and its numbers."""
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from smog_planner import experiments as E
+from smog_planner.sweep import Job
+
+MICRO = E.Preset('micro', seeds=2, steps=40, eval_episodes=2, eval_every=20,
+                 c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20))
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_hard_command_writes_its_report_and_resumes(tmp_path):
+    out = str(tmp_path / 'hard')
+    logs = []
+    files = E.run_command('hard', MICRO, out, workers=0, log=logs.append)
+    for k in ('results', 'summary_csv', 'summary_md', 'plot'):
+        assert os.path.getsize(files[k]) > 0
+    rows = _rows(files['results'])
+    settings, methods = E.COMMANDS['hard']
+    want = {(s.name, p, m, str(seed)) for s in settings() for p in ('train', 'heldout')
+            for m in methods for seed in range(2)}
+    assert {(r['setting'], r['plumes'], r['method'], r['seed']) for r in rows} == want
+    for r in rows:  # each row is its job's block: means of the episodes' own numbers
+        rec = json.load(open(os.path.join(out, 'jobs', Job(r['method'], r['setting'],
+                                                           int(r['seed'])).key + '.json')))
+        ep = rec['result']['eval'][r['plumes']]
+        np.testing.assert_allclose(ep['ratio'], np.divide(ep['mae_a'], ep['mae_b']))
+        assert float(r['ratio']) == pytest.approx(np.mean(ep['ratio']), rel=1e-9)
+        assert float(r['mae_a']) == pytest.approx(np.mean(ep['mae_a']), rel=1e-9)
+        assert int(r['episodes']) == 2
+    md = open(files['summary_md']).read()
+    assert 'micro preset' in md and '## Plumes: heldout' in md and 'DA-IQL-Cells' in md
+    run = os.path.join(out, 'runs', Job('DA-IQL-Cells', 'hard-2x500-noise', 0).key)
+    assert os.path.exists(os.path.join(run, 'checkpoint.pt'))
+    assert any(n.startswith('events.out.tfevents') for n in os.listdir(os.path.join(run, 'tb')))
+    logs.clear()
+    E.run_command('hard', MICRO, out, workers=0, log=logs.append)
+    assert '[sweep] 48 jobs: all already done (resumed)' in logs, logs[:3]
+
+
+def test_a_planners_numbers_are_its_episodes(tmp_path):
+    """The stored evaluation is run_episode's, on the stated start cells and plumes."""
+    from smog_drone_sim.family import family_plume
+    from smog_planner.env import SmogParallelEnv
+    from smog_planner.policies import make_policy, run_episode
+    s = E.Setting('t', n_drones=2, budget=500.0, noise=1.0, plumes='family')
+    res = E.evaluate_policy(make_policy('lawnmower'), s, seed=1, count=2)
+    env = SmogParallelEnv(s.mission())
+    m = run_episode(env, make_policy('lawnmower'), seed=E.EVAL_SEED0 + 101,
+                    options={'scenario': family_plume('heldout', 3)})
+    assert res['heldout']['mae_a'][1] == m['mae_analysis']
+    assert res['heldout']['ratio'][1] == m['mae_analysis'] / m['mae_background']
+    assert set(res) == {'train', 'heldout'}
+
+
+def test_curves_report_their_learning_curves(tmp_path):
+    out = str(tmp_path / 'curves')
+    micro = E.Preset('micro', seeds=1, steps=40, eval_episodes=1, eval_every=20, c51=MICRO.c51)
+    files = E.run_command('curves', micro, out, workers=0, log=lambda s: None)
+    rows = _rows(files['curves_csv'])
+    assert {r['method'] for r in rows} == set(E.COMMANDS['curves'][1])
+    assert sorted({int(r['step']) for r in rows}) == [0, 20, 40]
+    rec = json.load(open(os.path.join(out, 'jobs', Job('DA-IQL-Diff', 'curve-1x2000', 0).key
+                                      + '.json')))
+    curve = rec['result']['training']['curve']
+    got = [float(r['eval_mae_mean']) for r in rows
+           if r['method'] == 'DA-IQL-Diff' and r['setting'] == 'curve-1x2000']
+    np.testing.assert_allclose(got, curve['eval_mae_mean'], rtol=1e-9)
+
+
+def test_cli_errors(capsys):
+    with pytest.raises(SystemExit):
+        E.main(['nosuch'])
+    with pytest.raises(ValueError, match='preset'):
+        E.run_command('table', 'nosuch')
