@@ -60,6 +60,7 @@ from .train_config import CELLS_C51
 NOISE_PPM = 1.0
 EVAL_SEED0 = 10_000
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
+REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,10 @@ class Learned:
     c51: str = 'preset'
     reward_norm: bool = False
     trained: bool = True
+
+    def steps(self, preset: Preset) -> int:
+        return 0 if not self.trained else (preset.steps if self.c51 == 'preset'
+                                           else preset.cells_steps)
 
     def c51_overrides(self, preset: Preset) -> dict:
         if self.c51 == 'preset':
@@ -125,22 +130,27 @@ class Setting:
 
 @dataclass(frozen=True)
 class Preset:
-    """How big a run is. quick: what CI-sized machines finish in minutes (named in every
-    output); paper: the paper's protocol (1e5 steps, 5 runs, Table I C51)."""
+    """How big a run is. quick: what the 2-core development machine finishes in about 45
+    minutes for all commands (named in every output); paper: the paper's protocol (1e5
+    steps, 5 runs, Table I C51). steps: training steps of the paper's learners; cells_steps:
+    of DA-IQL-Cells and its ablations, which converge in about 1e4 steps."""
 
     name: str
     seeds: int
     steps: int
+    cells_steps: int
     eval_episodes: int
     eval_every: int             # curves only
     c51: dict
 
 
 PRESETS = {
-    'quick': Preset('quick', seeds=2, steps=3000, eval_episodes=6, eval_every=500,
+    'quick': Preset('quick', seeds=3, steps=1500, cells_steps=6000, eval_episodes=8,
+                    eval_every=250,
                     c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
                              lr=1e-4)),
-    'paper': Preset('paper', seeds=5, steps=100_000, eval_episodes=10, eval_every=1000, c51={}),
+    'paper': Preset('paper', seeds=5, steps=100_000, cells_steps=30_000, eval_episodes=10,
+                    eval_every=1000, c51={}),
 }
 
 
@@ -163,11 +173,10 @@ COMMANDS = {
                                                            'DA-IQL-Cells')),
     'budgets': (_budget_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-Cells',)),
     'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
-    'ablations': (lambda: [s for s in _hard_settings() if s.name in ('hard-2x1000-noise',
-                                                                      'hard-3x500-noise')],
+    'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
     'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
-               PAPER_METHODS + ('DA-IQL-Cells',)),
+               PAPER_METHODS),
 }
 
 
@@ -228,9 +237,9 @@ def _train(job: sweep.Job, setting: Setting, method: Learned):
     p = job.params
     run_dir = os.path.join(p['out'], 'runs', job.key)
     cfg = TrainConfig(mission=setting.mission(method.scheme),
-                      total_steps=p['steps'] if method.trained else 0, c51=p['c51'],
+                      total_steps=p['steps'], c51=p['c51'],
                       reward_norm=method.reward_norm,
-                      eval_every=p.get('eval_every') or p['steps'],
+                      eval_every=p.get('eval_every') or max(p['steps'], 1),
                       eval_episodes=p['train_eval_episodes'],
                       checkpoint_every=max(p['steps'] // 4, 1), baselines=False,
                       out=run_dir, seed=job.seed, preset=p['preset'],
@@ -264,7 +273,7 @@ def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
         for m in methods:
             params = {'setting': dataclasses.asdict(s), 'eval_episodes': preset.eval_episodes}
             if m in LEARNED:
-                params.update(steps=preset.steps, c51=LEARNED[m].c51_overrides(preset),
+                params.update(steps=LEARNED[m].steps(preset), c51=LEARNED[m].c51_overrides(preset),
                               preset=preset.name,
                               out=os.path.abspath(out), train_eval_episodes=preset.eval_episodes,
                               eval_every=preset.eval_every if command == 'curves' else 0)
@@ -274,8 +283,11 @@ def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
 
 
 def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
-    """One row per (method, setting, plume set, seed): the seed's block means."""
-    rows = []
+    """One row per (method, setting, plume set, seed): the seed's block means, and
+    `vs_reference`, the mean over the same episodes of (its ratio - REFERENCE's ratio): a
+    paired difference, free of how hard the block's plumes and start cells are (NaN when the
+    command does not run REFERENCE)."""
+    rows, ratios, ref = [], [], {}
     for rec in records.values():
         job = rec['job']
         for pset, r in rec['result']['eval'].items():
@@ -283,6 +295,12 @@ def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
                          'seed': job['seed'], 'episodes': len(r['ratio']),
                          'ratio': float(np.mean(r['ratio'])), 'mae_a': float(np.mean(r['mae_a'])),
                          'mae_b': float(np.mean(r['mae_b']))})
+            ratios.append(np.asarray(r['ratio']))
+            if job['method'] == REFERENCE:
+                ref[(job['setting'], pset, job['seed'])] = ratios[-1]
+    for row, ratio in zip(rows, ratios):
+        base = ref.get((row['setting'], row['plumes'], row['seed']))
+        row['vs_reference'] = float('nan') if base is None else float(np.mean(ratio - base))
     return rows
 
 
@@ -301,7 +319,8 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
     os.makedirs(out, exist_ok=True)
     jobs = jobs_for(command, preset, out)
     log(f'[experiments] {command}, preset {preset_name} ({preset.seeds} seeds, '
-        f'{preset.steps} training steps, {preset.eval_episodes} evaluation episodes per seed): '
+        f'{preset.steps} / {preset.cells_steps} training steps, {preset.eval_episodes} '
+        f'evaluation episodes per seed): '
         f'{len(jobs)} jobs into {out}')
     records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,
                              log=log)

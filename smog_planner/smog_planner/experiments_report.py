@@ -10,9 +10,9 @@ import numpy as np
 from smog_common.atomic import write_atomic
 
 from . import sweep
-from .experiments import COMMANDS, PAPER_INITIAL_ERROR, Preset, Setting, result_rows
+from .experiments import COMMANDS, PAPER_INITIAL_ERROR, REFERENCE, Preset, Setting, result_rows
 
-VALUES = ('ratio', 'mae_a', 'mae_b')
+VALUES = ('ratio', 'mae_a', 'mae_b', 'vs_reference')
 
 
 def _commit() -> str:
@@ -36,7 +36,9 @@ def _order(names, wanted):
 def write_report(command: str, preset: Preset, out: str, records: dict[str, dict]
                  ) -> dict[str, str]:
     rows = result_rows(records)
-    summary = sweep.summarise(rows, by=('setting', 'plumes', 'method'), values=VALUES)
+    have_ref = all(np.isfinite(r['vs_reference']) for r in rows)
+    summary = sweep.summarise(rows, by=('setting', 'plumes', 'method'),
+                              values=VALUES if have_ref else VALUES[:-1])
     files = {'results': os.path.join(out, 'results.csv'),
              'summary_csv': os.path.join(out, 'summary.csv'),
              'summary_md': os.path.join(out, 'summary.md'),
@@ -48,8 +50,9 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     md = [f'# {command} ({preset.name} preset)', '',
           f'Command: `python -m smog_planner.experiments {command} --preset {preset.name}` '
           f'at commit {_commit()}; {preset.seeds} seeds x {preset.eval_episodes} evaluation '
-          f'episodes (held-out start cells); learned methods: {preset.steps} training steps, '
-          f'C51 overrides {preset.c51 or "none (paper Table I)"}.' +
+          f'episodes (held-out start cells); the paper\'s learners: {preset.steps} training '
+          f'steps, C51 overrides {preset.c51 or "none (paper Table I)"}; DA-IQL-Cells and its '
+          f'ablations: {preset.cells_steps} steps, train_config.CELLS_C51.' +
           (' **Quick preset: a smoke-sized run, not the paper\'s protocol.**'
            if preset.name == 'quick' else ''), '',
           'Each cell: mean over seeds [95 % Student-t CI] of the per-seed mean over its '
@@ -58,8 +61,11 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     for pset in dict.fromkeys(p for s in settings for p in s.plume_sets):
         cols = [s for s in settings if pset in s.plume_sets]
         md += [f'## Plumes: {pset}', '']
-        for v, title, fmt in (('ratio', 'MAE(x_a) / MAE(x_b)', '.4f'),
-                              ('mae_a', 'MAE(x_a) (ppm)', '.4f')):
+        tables = [('ratio', 'MAE(x_a) / MAE(x_b)', '.4f'), ('mae_a', 'MAE(x_a) (ppm)', '.4f')]
+        if have_ref:
+            tables.append(('vs_reference', f'Paired difference of the ratio to {REFERENCE} on '
+                           'the same episodes (negative: better than it)', '+.4f'))
+        for v, title, fmt in tables:
             md += [f'### {title}', '', '| method | ' + ' | '.join(c.name for c in cols) + ' |',
                    '|---|' + '---|' * len(cols)]
             if v == 'mae_a':

@@ -23,8 +23,13 @@ all cells. For a cell c (distances d from the drone's cell, D the grid's diagona
 12 land                 1 on the land action's row (every other feature 0 there but 5)
 
 Maxima run over the drone's legal cells (1 where there are none). The features are a pure
-function of the TeamView and BLUE's parameters, so the env, the ROS policy node and any
-replay of a mission compute the same numbers.
+function of the TeamView, BLUE's parameters and `picks`, so the env, the ROS policy node and
+any replay of a mission compute the same numbers.
+
+Drones choose in turn (`act_in_turn`), as the greedy planners do: drone j's features count
+the cells drones 0..j-1 picked this slot as if already read (g, visits) and as where those
+teammates will be (teammate distance). Without that, two drones scored the same best cell
+alike and went there together (measured on 20 held-out plumes: 32 of 161 slots).
 """
 from __future__ import annotations
 
@@ -50,19 +55,27 @@ class CellFeatures:
         self.greedy = GreedyVariance(alpha, delta, v0)
         self._near: dict = {}
 
-    def __call__(self, view: TeamView) -> np.ndarray:
+    def __call__(self, view: TeamView, picks=()) -> np.ndarray:
+        """picks: the actions of drones 0..len(picks)-1 this slot (cells; land = n)."""
         grid, n, N = view.grid, view.grid.n, view.n_drones
         if grid not in self._near:
             self._near = {grid: _neighbourhood(grid)}
-        g = np.clip(self.greedy.variance_reductions(view), 0.0, None)
+        picked = [int(c) for c in picks if 0 <= c < n]
+        where = np.array(view.cells, dtype=np.int64)
+        for j, c in enumerate(picks):
+            if 0 <= c < n:
+                where[j] = c
+        g = np.clip(self.greedy.variance_reductions(view, picked), 0.0, None)
         total = max(float(np.clip(view.variance, 0.0, None).sum()), 1e-12)
         around = self._near[grid] @ g
         diag = float(np.hypot(grid.width, grid.height) * grid.resolution)
         rel = lambda v, legal: v / max(float(v[legal].max()) if legal.any() else 0.0, 1e-12)  # noqa: E731
         x_a = np.clip(view.x_a, 0.0, None)
         sd = np.sqrt(np.clip(view.variance, 0.0, None) / max(float(view.variance.max()), 1e-12))
-        visits = np.minimum(np.bincount(view.observed_cells, minlength=n), 3) / 3.0
+        visits = np.minimum(np.bincount(np.concatenate([view.observed_cells, picked]).astype(
+            np.int64), minlength=n), 3) / 3.0
         d_all = grid.distances_from(view.cells).reshape(N, n)
+        d_mate = grid.distances_from(where).reshape(N, n)
         out = np.zeros((N, n + 1, N_FEATURES), np.float32)
         for i in range(N):
             legal = view.action_mask[i, :n]
@@ -77,12 +90,30 @@ class CellFeatures:
             f[:, 6] = rel(around, legal)
             f[:, 7] = x_a / max(float(x_a.max()), 1e-12)
             f[:, 8] = sd
-            f[:, 9] = d_all[others].min(axis=0) / diag if others else 1.0
+            f[:, 9] = d_mate[others].min(axis=0) / diag if others else 1.0
             f[:, 10] = visits
             f[:, 11] = legal
             out[i, :, 5] = min(budget / diag, 10.0) / 10.0
             out[i, n, 12] = 1.0
         return out.reshape(N, -1)
+
+
+def act_in_turn(net, encode, masks, epsilon: float, rngs, live) -> tuple[np.ndarray, np.ndarray]:
+    """The joint epsilon-greedy action of a cell-feature learner, drones choosing in drone
+    order: drone j acts (BatchedC51.act, its row alone live, so it draws from rngs[j] exactly
+    what a joint act would) on encode(picks of drones 0..j-1) -> (N, obs_dim). Returns the
+    actions and, per drone, the observation it chose from (rows not live: land)."""
+    n_rows = net.n_agents
+    actions = np.full(n_rows, net.n_actions - 1, np.int64)
+    seen = np.zeros((n_rows, net.obs_dim), np.float32)
+    for j in range(n_rows):
+        obs = encode(actions[:j])
+        seen[j] = obs[j]
+        if live[j]:
+            only = np.zeros(n_rows, np.bool_)
+            only[j] = True
+            actions[j] = net.act(obs, masks, epsilon, rngs, only)[j]
+    return actions, seen
 
 
 def features_for(net) -> CellFeatures:

@@ -420,7 +420,8 @@ class LearnedPolicy(Policy):
 
     Observations are encoded exactly as the env encodes them (observation.encode_state with
     positions = cell centres), or, for learners with cell features (C51Config.cell_features),
-    as features.CellFeatures computes them (those plan with x_b); epsilon = 0 is the greedy
+    as features.CellFeatures computes them, the drones choosing in turn (those plan with
+    x_b); epsilon = 0 is the greedy
     evaluation policy.  Each drone explores from its own Generator, default_rng([seed,
     episode, step, agent index]); inactive drones land.
     """
@@ -449,6 +450,10 @@ class LearnedPolicy(Policy):
                              f'the view has {view.n_drones} drones and {view.grid.n + 1} actions')
         rngs = [np.random.default_rng([self.seed, view.episode, view.step, a])
                 for a in lr.agents]
+        if self.features is not None:  # drones choose in turn (features.act_in_turn)
+            from .features import act_in_turn
+            return act_in_turn(lr, lambda picks: self.features(view, picks), view.action_mask,
+                               self.epsilon, rngs, view.active)[0]
         return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon, rngs,
                                  view.active), dtype=np.int64)
 

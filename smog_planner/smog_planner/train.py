@@ -109,7 +109,7 @@ from smog_drone_sim.scenario import mission_background
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
-from .features import N_FEATURES, CellFeatures
+from .features import N_FEATURES, CellFeatures, act_in_turn
 from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import (
@@ -529,7 +529,13 @@ class Trainer:
         stats of the C51 update it triggered, or None."""
         team, st = self.setup.team, self.state
         obs, mask, live = team.obs.copy(), team.mask.copy(), team.live()
-        actions, st.tally.epsilon = self.learner.act(obs, mask, live)  # landed rows: land
+        if team.features is None:
+            actions, st.tally.epsilon = self.learner.act(obs, mask, live)  # landed rows: land
+        else:  # drones choose in turn, each from the features given its teammates' picks
+            view, st.tally.epsilon = view_from_env(team.env), self.learner.epsilon()
+            actions, seen = act_in_turn(self.learner.net, lambda p: team.features(view, p), mask,
+                                        st.tally.epsilon, self.learner.explore_rngs, live)
+            obs[live] = seen[live]
         rewards, dones, truncated, info = team.step(actions)
         update = self.learner.observe(obs, actions, rewards, team.obs, team.mask, dones, truncated)
         if update is not None:

@@ -84,3 +84,49 @@ def test_a_cell_feature_learner_flies_from_its_checkpoints_mission(tmp_path):
     assert pol.needs_background
     acts = pol.joint_actions(view)
     assert all(view.action_mask[i, a] for i, a in enumerate(acts))
+
+
+def test_teammates_picks_count_as_read_and_as_where_they_will_be():
+    env, view = _view(steps=1)
+    m, grid = env.config, env.grid
+    feats = CellFeatures(m.alpha, m.delta, m.v0)
+    c = int(np.flatnonzero(view.action_mask[0, :-1])[0])
+    t = feats(view, [c]).reshape(m.n_drones, grid.n + 1, -1)
+    g = GreedyVariance(m.alpha, m.delta, m.v0).variance_reductions(view, [c])
+    legal = view.action_mask[1, :-1]
+    np.testing.assert_allclose(t[1, :-1, 0], g / g[legal].max(), rtol=1e-5)
+    counts = np.bincount(np.append(view.observed_cells, c), minlength=grid.n)
+    np.testing.assert_allclose(t[1, :-1, 10], np.minimum(counts, 3) / 3, rtol=1e-6)
+    diag = np.hypot(grid.width, grid.height) * grid.resolution
+    near = np.minimum(grid.distances_from(c), grid.distances_from(int(view.cells[2])))
+    np.testing.assert_allclose(t[1, :-1, 9], near / diag, rtol=1e-6)
+    # a landing pick (action n) changes nothing
+    np.testing.assert_array_equal(feats(view, [grid.n]), feats(view))
+
+
+def test_drones_act_in_turn_each_on_its_teammates_picks():
+    from smog_planner.features import act_in_turn
+    env, view = _view(steps=1)
+    m, A = env.config, env.n_actions
+    net = BatchedC51(3, A * N_FEATURES, A, C51Config(cell_features=N_FEATURES, hidden=(16,)),
+                     seed=4)
+    feats = CellFeatures(m.alpha, m.delta, m.v0)
+    seen_picks = []
+
+    def encode(picks):
+        seen_picks.append(list(picks))
+        return feats(view, picks)
+    rngs = [np.random.default_rng(a) for a in range(3)]
+    acts, seen = act_in_turn(net, encode, view.action_mask, 0.0, rngs, view.active)
+    assert seen_picks == [[], [acts[0]], [acts[0], acts[1]]]
+    for j in range(3):
+        want = feats(view, acts[:j])[j]
+        np.testing.assert_array_equal(seen[j], want)
+        q = np.where(view.action_mask[j], net.q_values(feats(view, acts[:j]))[j], -np.inf)
+        assert acts[j] == int(np.argmax(q))
+    # each row draws from its own Generator only, as a joint act does
+    r1 = [np.random.default_rng(a) for a in range(3)]
+    act_in_turn(net, encode, view.action_mask, 0.5, r1, view.active)
+    r2 = [np.random.default_rng(a) for a in range(3)]
+    net.act(feats(view), view.action_mask, 0.5, r2, view.active)
+    assert [g.random() for g in r1] == [g.random() for g in r2]
