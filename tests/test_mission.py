@@ -51,9 +51,18 @@ def checkpoint(tmp_path_factory):
     return str(path)
 
 
-@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m', 'greedy'])
+SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'smog_planner', 'checkpoints',
+                       'da-iql-cells-3x2000.pt')
+
+
+@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m', 'greedy',
+                                  'greedy-shipped'])
 def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
+    """greedy-shipped: the committed DA-IQL-Cells checkpoint (per-action features, drones
+    choosing in turn), computed by each node from the messages as by the team in-process."""
     seed = 3
+    if mode == 'greedy-shipped':
+        mode, checkpoint = 'greedy', SHIPPED
     extra = {'checkpoint': checkpoint} if mode == 'greedy' else {}
     mission = Mission(n_drones=N, mode=mode, seed=seed, episodes=1, **extra)
     try:

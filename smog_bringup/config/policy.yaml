@@ -2,20 +2,20 @@
 # by `make params`: edit the class, not this file.
 /**:
   ros__parameters:
-    drone_id: ""            # "" = the last namespace component
-    mode: greedy_variance   # greedy (C51 from checkpoint), random, lawnmower, greedy_variance, greedy_variance_per_m (variance reduction per metre), train (online C51 training, online.py)
-    checkpoint: ""          # C51 checkpoint file, required by mode greedy
-    seed: 0                 # the mission seed: joint random choices are drawn from (seed, episode, step)
-    epsilon: 0.0            # exploration of the greedy policy
-    alpha: 0.3              # greedy_variance*: the BLUE model the assimilator uses
-    delta: 0.014            # greedy_variance*: correlation decay, 1/m
-    v0: 0.0                 # greedy_variance*: observation-error variance, ppm^2
-    device: cpu             # cpu or cuda
-    preset: quick           # train: the C51 settings of this offline-trainer preset (quick, paper)
-    run_dir: ""             # train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there
-    checkpoint_every: 1000  # train: env steps between checkpoints (also one before every evaluation block)
-    init_checkpoint: ""     # train: start from this C51 checkpoint (its row for this drone) instead of fresh weights
-    budget: 2000.0          # train: the mission's budget per drone, m (the support of the atoms for GT rewards)
-    bias: over              # train: the assimilator's bias (the support of the atoms)
-    scheme: difference      # train: the assimilator's reward scheme (the support)
-    threads: 1              # train: torch intra-op threads
+    drone_id: ""                 # "" = the last namespace component
+    mode: greedy_variance_per_m  # greedy_variance_per_m (variance reduction per metre, the best on the default mission: docs/results), greedy (C51 from checkpoint), random, lawnmower, greedy_variance, train (online C51 training, online.py)
+    checkpoint: ""               # C51 checkpoint file, required by mode greedy
+    seed: 0                      # the mission seed: joint random choices are drawn from (seed, episode, step)
+    epsilon: 0.0                 # exploration of the greedy policy
+    alpha: 0.3                   # greedy_variance*: the BLUE model the assimilator uses
+    delta: 0.014                 # greedy_variance*: correlation decay, 1/m
+    v0: 0.0                      # greedy_variance*: observation-error variance, ppm^2
+    device: cpu                  # cpu or cuda
+    preset: quick                # train: the C51 settings of this offline-trainer preset (quick, paper; not cells, whose drones choose in turn)
+    run_dir: ""                  # train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there
+    checkpoint_every: 1000       # train: env steps between checkpoints (also one before every evaluation block)
+    init_checkpoint: ""          # train: start from this C51 checkpoint (its row for this drone) instead of fresh weights
+    budget: 2000.0               # train: the mission's budget per drone, m (the support of the atoms for GT rewards)
+    bias: over                   # train: the assimilator's bias (the support of the atoms)
+    scheme: difference           # train: the assimilator's reward scheme (the support)
+    threads: 1                   # train: torch intra-op threads

@@ -19,8 +19,8 @@ launch:
              {value: '5'}, {value: '6'}, {value: '7'}, {value: '8'}]
 - arg:
     name: mode
-    default: greedy_variance
-    description: 'Policy of every drone: greedy_variance, greedy_variance_per_m (per metre flown), random, lawnmower, greedy (C51, needs checkpoint), or train (online C51 training)'
+    default: greedy_variance_per_m
+    description: 'Policy of every drone: greedy_variance_per_m (variance reduction per metre flown; the best on the default mission, docs/results), greedy_variance, random, lawnmower, greedy (C51, needs checkpoint), or train (online C51 training)'
 - arg:
     name: checkpoint
     default: ''

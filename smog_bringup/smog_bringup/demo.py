@@ -55,8 +55,9 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(
         prog='smog-demo', description='Run the multi-drone mission over ROS 2 once; write a '
         'summary, map pictures and an MCAP recording.')
-    p.add_argument('--mode', default='greedy_variance', choices=POLICY_NAMES,
-                   help='policy of every drone (default: greedy_variance; greedy is the '
+    p.add_argument('--mode', default='greedy_variance_per_m', choices=POLICY_NAMES,
+                   help='policy of every drone (default: greedy_variance_per_m, the best on '
+                   'the default mission; greedy is the '
                    'learned C51 policy and needs --checkpoint)')
     p.add_argument('--episodes', type=int, default=1, help='episodes to fly (default 1)')
     p.add_argument('--seed', type=int, default=0, help='mission seed (default 0)')

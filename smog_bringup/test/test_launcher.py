@@ -412,7 +412,7 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'alpha': 0.3, 'delta': 0.014}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'scenario': '',
                                 'next_scenario': '', 'switch_episode': 0, 'seed': 7}
-    assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance',
+    assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
                                 'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014,
                                 'budget': 2000.0, 'preset': 'quick', 'run_dir': '',
                                 'checkpoint_every': 1000, 'init_checkpoint': ''}

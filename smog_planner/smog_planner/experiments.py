@@ -130,28 +130,34 @@ class Setting:
 
 @dataclass(frozen=True)
 class Preset:
-    """How big a run is. quick: what the 2-core development machine finishes in about 45
+    """How big a run is. quick: what the 2-core development machine finishes in under 45
     minutes for all commands (named in every output); paper: the paper's protocol (1e5
-    steps, 5 runs, Table I C51). steps: training steps of the paper's learners; cells_steps:
-    of DA-IQL-Cells and its ablations, which converge in about 1e4 steps."""
+    steps, 5 runs, Table I C51). seeds: replicates, claim_seeds: of the commands behind the
+    improved learner's claim (hard, ablations); steps: training steps of the paper's
+    learners; cells_steps: of DA-IQL-Cells and its ablations, which converge in about 1e4."""
 
     name: str
     seeds: int
+    claim_seeds: int
     steps: int
     cells_steps: int
     eval_episodes: int
     eval_every: int             # curves only
     c51: dict
 
+    def replace(self, **changes) -> Preset:
+        return dataclasses.replace(self, **changes)
+
 
 PRESETS = {
-    'quick': Preset('quick', seeds=3, steps=1500, cells_steps=6000, eval_episodes=8,
-                    eval_every=250,
+    'quick': Preset('quick', seeds=2, claim_seeds=3, steps=1500, cells_steps=6000,
+                    eval_episodes=8, eval_every=250,
                     c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
                              lr=1e-4)),
-    'paper': Preset('paper', seeds=5, steps=100_000, cells_steps=30_000, eval_episodes=10,
-                    eval_every=1000, c51={}),
+    'paper': Preset('paper', seeds=5, claim_seeds=5, steps=100_000, cells_steps=30_000,
+                    eval_episodes=10, eval_every=1000, c51={}),
 }
+CLAIM_COMMANDS = ('hard', 'ablations')
 
 
 def _table_settings() -> list[Setting]:
@@ -171,7 +177,7 @@ COMMANDS = {
     # command: (settings, methods)
     'table': (_table_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-DiffBounded',
                                                            'DA-IQL-Cells')),
-    'budgets': (_budget_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-Cells',)),
+    'budgets': (_budget_settings, PLANNERS + PAPER_METHODS),
     'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
     'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
@@ -277,7 +283,8 @@ def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
                               preset=preset.name,
                               out=os.path.abspath(out), train_eval_episodes=preset.eval_episodes,
                               eval_every=preset.eval_every if command == 'curves' else 0)
-            for seed in range(preset.seeds):
+            seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
+            for seed in range(seeds):
                 jobs.append(sweep.Job(m, s.name, seed, params))
     return jobs
 
@@ -318,7 +325,8 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
     out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}')
     os.makedirs(out, exist_ok=True)
     jobs = jobs_for(command, preset, out)
-    log(f'[experiments] {command}, preset {preset_name} ({preset.seeds} seeds, '
+    seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
+    log(f'[experiments] {command}, preset {preset_name} ({seeds} seeds, '
         f'{preset.steps} / {preset.cells_steps} training steps, {preset.eval_episodes} '
         f'evaluation episodes per seed): '
         f'{len(jobs)} jobs into {out}')
@@ -333,14 +341,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('command', choices=sorted(COMMANDS))
     ap.add_argument('--preset', choices=sorted(PRESETS), default='quick')
+    ap.add_argument('--cells-steps', type=int, help="training steps of DA-IQL-Cells and its "
+                    "ablations instead of the preset's (the preset is then named "
+                    "<preset>-cells<N> in every output)")
     ap.add_argument('--out', help='output folder (default runs/experiments/<command>-<preset>)')
     ap.add_argument('--workers', type=int, help='local worker processes (default: one per core; '
                     '0 runs in this process)')
     ap.add_argument('--ray', metavar='ADDRESS', help="run the jobs on a Ray cluster ('local' "
                     "starts one on this machine)")
     a = ap.parse_args(argv)
+    preset = PRESETS[a.preset]
+    if a.cells_steps is not None:
+        if a.cells_steps < 0:
+            ap.error('--cells-steps must be >= 0')
+        preset = preset.replace(name=f'{preset.name}-cells{a.cells_steps}',
+                                cells_steps=a.cells_steps)
     try:
-        files = run_command(a.command, a.preset, a.out, a.workers, a.ray)
+        files = run_command(a.command, preset, a.out, a.workers, a.ray)
     except (ValueError, RuntimeError) as e:
         print(f'experiments: {e}', file=sys.stderr)
         return 2

@@ -10,7 +10,15 @@ import numpy as np
 from smog_common.atomic import write_atomic
 
 from . import sweep
-from .experiments import COMMANDS, PAPER_INITIAL_ERROR, REFERENCE, Preset, Setting, result_rows
+from .experiments import (
+    CLAIM_COMMANDS,
+    COMMANDS,
+    PAPER_INITIAL_ERROR,
+    REFERENCE,
+    Preset,
+    Setting,
+    result_rows,
+)
 
 VALUES = ('ratio', 'mae_a', 'mae_b', 'vs_reference')
 
@@ -46,15 +54,18 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     sweep.write_csv(files['results'], rows)
     sweep.write_csv(files['summary_csv'], summary)
     settings_fn, methods = COMMANDS[command]
+    seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
     settings = settings_fn()
+    base, _, cells = preset.name.partition('-cells')
+    flag = f' --cells-steps {cells}' if cells else ''
     md = [f'# {command} ({preset.name} preset)', '',
-          f'Command: `python -m smog_planner.experiments {command} --preset {preset.name}` '
-          f'at commit {_commit()}; {preset.seeds} seeds x {preset.eval_episodes} evaluation '
+          f'Command: `python -m smog_planner.experiments {command} --preset {base}{flag}` '
+          f'at commit {_commit()}; {seeds} seeds x {preset.eval_episodes} evaluation '
           f'episodes (held-out start cells); the paper\'s learners: {preset.steps} training '
           f'steps, C51 overrides {preset.c51 or "none (paper Table I)"}; DA-IQL-Cells and its '
           f'ablations: {preset.cells_steps} steps, train_config.CELLS_C51.' +
           (' **Quick preset: a smoke-sized run, not the paper\'s protocol.**'
-           if preset.name == 'quick' else ''), '',
+           if base == 'quick' else ''), '',
           'Each cell: mean over seeds [95 % Student-t CI] of the per-seed mean over its '
           'episodes. ratio = MAE(x_a) / MAE(x_b); MAE in ppm.', '']
     by = {(s['setting'], s['plumes'], s['method']): s for s in summary}

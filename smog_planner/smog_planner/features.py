@@ -66,12 +66,14 @@ class CellFeatures:
             if 0 <= c < n:
                 where[j] = c
         g = np.clip(self.greedy.variance_reductions(view, picked), 0.0, None)
-        total = max(float(np.clip(view.variance, 0.0, None).sum()), 1e-12)
+        # the maps as a policy node receives them (float32), so that every path sees one input
+        x_a, var = (np.clip(np.asarray(v, np.float32).astype(np.float64), 0.0, None)
+                    for v in (view.x_a, view.variance))
+        total = max(float(var.sum()), 1e-12)
         around = self._near[grid] @ g
         diag = float(np.hypot(grid.width, grid.height) * grid.resolution)
         rel = lambda v, legal: v / max(float(v[legal].max()) if legal.any() else 0.0, 1e-12)  # noqa: E731
-        x_a = np.clip(view.x_a, 0.0, None)
-        sd = np.sqrt(np.clip(view.variance, 0.0, None) / max(float(view.variance.max()), 1e-12))
+        sd = np.sqrt(var / max(float(var.max()), 1e-12))
         visits = np.minimum(np.bincount(np.concatenate([view.observed_cells, picked]).astype(
             np.int64), minlength=n), 3) / 3.0
         d_all = grid.distances_from(view.cells).reshape(N, n)

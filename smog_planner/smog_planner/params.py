@@ -19,9 +19,10 @@ MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
 @dataclass(frozen=True)
 class PolicyParams:
     drone_id: str = param('', '"" = the last namespace component')
-    mode: str = param('greedy_variance', 'greedy (C51 from checkpoint), random, lawnmower, '
-                      'greedy_variance, greedy_variance_per_m (variance reduction per metre), '
-                      'train (online C51 training, online.py)')
+    mode: str = param('greedy_variance_per_m', 'greedy_variance_per_m (variance reduction per '
+                      'metre, the best on the default mission: docs/results), greedy (C51 from '
+                      'checkpoint), random, lawnmower, greedy_variance, train (online C51 '
+                      'training, online.py)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
@@ -31,7 +32,7 @@ class PolicyParams:
     v0: float = param(_M.v0, 'greedy_variance*: observation-error variance, ppm^2')
     device: str = param('cpu', 'cpu or cuda')
     preset: str = param('quick', 'train: the C51 settings of this offline-trainer preset '
-                        '(quick, paper)')
+                        '(quick, paper; not cells, whose drones choose in turn)')
     run_dir: str = param('', 'train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard '
                          'scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there')
     checkpoint_every: int = param(1000, 'train: env steps between checkpoints (also one '

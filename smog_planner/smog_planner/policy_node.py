@@ -178,6 +178,11 @@ class PolicyNode(Node):
         n = view.n_drones
         cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
         c51, rule = c51_config(cfg, self.x_b, grid.resolution)
+        if c51.cell_features:
+            log.fatal(f"{self.drone_id}: cannot train preset {p.preset!r} over topics: its drones "
+                      f"choose in turn (features.act_in_turn), which needs the team's networks "
+                      f"in one process; train it with the offline trainer")
+            raise SystemExit(1)
         folder = os.path.join(p.run_dir, self.drone_id) if p.run_dir else None
         d, a = obs_dim(grid.n, n), grid.n + 1
         try:  # a checkpoint for another mission is no state's fault: the node cannot train

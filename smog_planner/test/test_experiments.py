@@ -9,7 +9,8 @@ import pytest
 from smog_planner import experiments as E
 from smog_planner.sweep import Job
 
-MICRO = E.Preset('micro', seeds=2, steps=40, cells_steps=30, eval_episodes=2, eval_every=20,
+MICRO = E.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
+                 eval_every=20,
                  c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20))
 
 
@@ -64,7 +65,8 @@ def test_a_planners_numbers_are_its_episodes(tmp_path):
 
 def test_curves_report_their_learning_curves(tmp_path):
     out = str(tmp_path / 'curves')
-    micro = E.Preset('micro', seeds=1, steps=40, cells_steps=30, eval_episodes=1, eval_every=20,
+    micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=40, cells_steps=30,
+                     eval_episodes=1, eval_every=20,
                      c51=MICRO.c51)
     files = E.run_command('curves', micro, out, workers=0, log=lambda s: None)
     rows = _rows(files['curves_csv'])
