@@ -6,6 +6,7 @@
     python -m smog_planner.experiments hard    --preset quick  # tight budgets, noisy sensor,
                                                                # training vs held-out plumes
     python -m smog_planner.experiments ablations --preset quick  # what makes DA-IQL-Cells
+    python -m smog_planner.experiments shipped --preset quick  # the committed checkpoint
     ... --preset paper (the paper's protocol: 1e5 steps, 5 runs)   --out DIR
     ... --workers N (local processes)  |  --ray ADDRESS (a Ray cluster; 'local' starts one)
 
@@ -61,6 +62,9 @@ NOISE_PPM = 1.0
 EVAL_SEED0 = 10_000
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
 REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
+#: the committed DA-IQL-Cells checkpoint (train_config preset 'cells'), method 'shipped'
+SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                       'checkpoints', 'da-iql-cells-3x2000.pt')
 
 
 @dataclass(frozen=True)
@@ -183,6 +187,10 @@ COMMANDS = {
                   ('greedy_variance_per_m',) + ABLATIONS),
     'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
                PAPER_METHODS),
+    # the shipped checkpoint on the default mission and on the family with its fleet
+    'shipped': (lambda: [Setting('default-3x2000'), Setting('default-3x2000-family',
+                                                            plumes='family')],
+                PLANNERS + ('shipped',)),
 }
 
 
@@ -224,6 +232,9 @@ def run_job(job: sweep.Job) -> dict[str, Any]:
     if job.method in LEARNED:
         net, out['training'] = _train(job, setting, LEARNED[job.method])
         policy = LearnedPolicy(net)
+    elif job.method == 'shipped':
+        from .c51 import BatchedC51
+        policy = LearnedPolicy(BatchedC51.load(p['checkpoint']))
     else:
         m = setting.mission()
         kw = ({'seed': job.seed} if job.method in ('random', 'lawnmower') else
@@ -278,6 +289,8 @@ def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
     for s in settings():
         for m in methods:
             params = {'setting': dataclasses.asdict(s), 'eval_episodes': preset.eval_episodes}
+            if m == 'shipped':
+                params['checkpoint'] = SHIPPED
             if m in LEARNED:
                 params.update(steps=LEARNED[m].steps(preset), c51=LEARNED[m].c51_overrides(preset),
                               preset=preset.name,

@@ -85,3 +85,16 @@ def test_cli_errors(capsys):
         E.main(['nosuch'])
     with pytest.raises(ValueError, match='preset'):
         E.run_command('table', 'nosuch')
+
+
+def test_the_shipped_checkpoint_is_evaluated_beside_the_planners(tmp_path):
+    micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=0, cells_steps=0, eval_episodes=1,
+                     eval_every=1, c51={})
+    files = E.run_command('shipped', micro, str(tmp_path / 's'), workers=0, log=lambda s: None)
+    rows = _rows(files['results'])
+    assert {(r['setting'], r['plumes']) for r in rows if r['method'] == 'shipped'} == {
+        ('default-3x2000', 'fft07'), ('default-3x2000-family', 'train'),
+        ('default-3x2000-family', 'heldout')}
+    # the learned planner flies the default mission far better than random
+    by = {(r['method'], r['plumes']): float(r['ratio']) for r in rows}
+    assert by[('shipped', 'fft07')] < 0.5 * by[('random', 'fft07')]
