@@ -9,6 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/checkpoints', ['checkpoints/da-iql-cells-3x2000.pt',
+                                                    'checkpoints/README.md']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

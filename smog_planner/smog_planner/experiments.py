@@ -63,7 +63,7 @@ EVAL_SEED0 = 10_000
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
 REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
 #: the committed DA-IQL-Cells checkpoint (train_config preset 'cells'), method 'shipped'
-SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(__file__))),
                        'checkpoints', 'da-iql-cells-3x2000.pt')
 
 
