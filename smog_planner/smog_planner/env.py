@@ -142,7 +142,8 @@ class SmogParallelEnv(ParallelEnv):
                             self.fleet.budgets)
 
     def set_scenario(self, scenario: Scenario) -> None:
-        """Fly `scenario` (same grid) from the next reset on, with the x_b made from it."""
+        """Fly `scenario` (same grid), with the x_b made from it: between episodes (reset
+        calls it), as it starts a new assimilation."""
         if scenario is self.scenario:
             return
         if not isinstance(scenario, Scenario) or scenario.grid != self.grid:

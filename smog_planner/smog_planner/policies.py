@@ -421,9 +421,8 @@ class LearnedPolicy(Policy):
     Observations are encoded exactly as the env encodes them (observation.encode_state with
     positions = cell centres), or, for learners with cell features (C51Config.cell_features),
     as features.CellFeatures computes them, the drones choosing in turn (those plan with
-    x_b); epsilon = 0 is the greedy
-    evaluation policy.  Each drone explores from its own Generator, default_rng([seed,
-    episode, step, agent index]); inactive drones land.
+    x_b); epsilon = 0 is the greedy evaluation policy.  Each drone explores from its own
+    Generator, default_rng([seed, episode, step, agent index]); inactive drones land.
     """
 
     name = 'greedy'

@@ -37,6 +37,12 @@ Choices the paper leaves open (on top of those documented in c51.py)
   weights, epsilon-greedy draws and replay sampling of drone i depend on (seed, i) only, and
   a drone draws nothing once landed.  A drone's policy node training its own 1-agent learner
   from the same transitions therefore acts and learns exactly as its row here.
+* Plumes: one scenario for the whole run, or with scenario 'plume:train' a training plume
+  of the family per episode (family.episode_plumes, its own stream: the start cells stay the
+  Coordinator's), evaluated on the held-out plumes.  Cell-feature learners (preset cells)
+  see features.CellFeatures instead of the env's observation and choose in turn
+  (features.act_in_turn); a drone's stored observation is the one it chose from, its next
+  observation the one computed before its teammates' next picks.
 * Warm-up: the first `learning_starts` steps act uniformly at random over the legal actions
   (epsilon = 1; TF-Agents' tutorial collects them with a random policy, CleanRL's epsilon
   starts at 1); then epsilon = C51Config.epsilon(step) (TF-Agents default: constant 0.1).

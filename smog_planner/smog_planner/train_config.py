@@ -44,7 +44,8 @@ class TrainConfig:
       counters; an empty replay buffer) instead of fresh weights.
     reward_norm: learn from each episode's rewards divided by mean(sigma(x_b)) of its plume
       (DA schemes), so that returns mean the same on weak and strong plumes; the atoms'
-      support is then [-1, 2] ([-2, 2] for bias none). The reported returns stay in ppm.
+      support is then [-1, 2] ([-2, 2] for bias none). The per-agent returns in the metrics
+      are then the normalised ones; the team returns stay in ppm.
     """
 
     mission: MissionConfig = field(default_factory=MissionConfig)
