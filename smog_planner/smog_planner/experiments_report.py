@@ -43,9 +43,9 @@ def _order(names, wanted):
 
 def write_report(command: str, preset: Preset, out: str, records: dict[str, dict]
                  ) -> dict[str, str]:
-    rows = result_rows(records)
+    rows = [{'preset': preset.name, **r} for r in result_rows(records)]
     have_ref = all(np.isfinite(r['vs_reference']) for r in rows)
-    summary = sweep.summarise(rows, by=('setting', 'plumes', 'method'),
+    summary = sweep.summarise(rows, by=('preset', 'setting', 'plumes', 'method'),
                               values=VALUES if have_ref else VALUES[:-1])
     files = {'results': os.path.join(out, 'results.csv'),
              'summary_csv': os.path.join(out, 'summary.csv'),
@@ -94,15 +94,16 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
             md.append('')
     if command == 'curves':
         files['curves_csv'] = os.path.join(out, 'curves.csv')
-        md += _curves(records, settings, methods, files['curves_csv'], files['plot'])
+        md += _curves(records, settings, methods, files['curves_csv'], files['plot'],
+                      preset.name)
     else:
-        _bars(command, summary, settings, methods, files['plot'])
+        _bars(command, summary, settings, methods, files['plot'], preset.name)
     md += [f'![{command}]({os.path.basename(files["plot"])})', '']
     write_atomic(files['summary_md'], '\n'.join(md))
     return files
 
 
-def _curves(records, settings, methods, csv_path, png_path) -> list[str]:
+def _curves(records, settings, methods, csv_path, png_path, label) -> list[str]:
     """Eval MAE vs training step, mean +- std over seeds (paper Fig. 3)."""
     import matplotlib
     matplotlib.use('Agg')
@@ -124,11 +125,13 @@ def _curves(records, settings, methods, csv_path, png_path) -> list[str]:
             y = np.array([r['eval_mae_mean'] for r in runs])
             mu, sd = y.mean(0), y.std(0)
             for k, st in enumerate(steps):
-                rows.append({'setting': s.name, 'method': m, 'step': st, 'runs': len(runs),
+                rows.append({'preset': label, 'setting': s.name, 'method': m, 'step': st,
+                             'runs': len(runs),
                              'eval_mae_mean': float(mu[k]), 'eval_mae_std': float(sd[k])})
             ax.plot(steps, mu, label=m)
             ax.fill_between(steps, mu - sd, mu + sd, alpha=0.2)
-        ax.set_title(f'{s.name}: {s.n_drones} drone(s), {s.budget:g} m, alpha {s.alpha}',
+        ax.set_title(f'{s.name} ({label} preset): {s.n_drones} drone(s), {s.budget:g} m, '
+                     f'alpha {s.alpha}',
                      fontsize=10)
         ax.set_xlabel('training step')
         ax.set_ylabel('eval MAE(x_a) (ppm), mean +- std over runs')
@@ -142,7 +145,7 @@ def _curves(records, settings, methods, csv_path, png_path) -> list[str]:
             f'MAE): `{os.path.basename(csv_path)}`.', '']
 
 
-def _bars(command, summary, settings: list[Setting], methods, png_path) -> None:
+def _bars(command, summary, settings: list[Setting], methods, png_path, label) -> None:
     """MAE(x_a)/MAE(x_b) per method and setting with 95 % CIs, one panel per plume set
     (budgets: against the budget)."""
     import matplotlib
@@ -175,7 +178,7 @@ def _bars(command, summary, settings: list[Setting], methods, png_path) -> None:
             ax.set_xticks(range(len(cols)), [c.name for c in cols], fontsize=8, rotation=10)
         ax.set_yscale('log')
         ax.set_ylabel('MAE(x_a) / MAE(x_b), mean [95 % CI]')
-        ax.set_title(f'{command}: plumes {pset}', fontsize=10)
+        ax.set_title(f'{command} ({label} preset): plumes {pset}', fontsize=10)
         ax.grid(True, axis='y', alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
