@@ -12,14 +12,11 @@ and the ROS protocol alone is measured by the same mission flown with random nav
 import argparse
 import os
 import tempfile
-import threading
 import time
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from smog_bringup.runner import MissionRunner, RunnerTimeout, isolate_ros_graph
+from smog_bringup.runner import fly_or_exit, isolate_ros_graph
 from smog_common.mission import MissionConfig
 from smog_msgs.msg import GlobalState
 
@@ -28,28 +25,11 @@ N, SEED = 3, 0
 
 def ros_rate(arguments: dict) -> tuple[int, float]:
     """(slots, seconds between the first and the last global state) of one mission."""
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    node = rclpy.create_node(f'bench_online_observer_{len(arguments)}')
     states = []
-    node.create_subscription(GlobalState, '/smog/global_state',
-                             lambda m: states.append((time.perf_counter(), m.step)), qos)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    threading.Thread(target=ex.spin, daemon=True).start()
-    runner = MissionRunner({'n_drones': N, 'seed': SEED, 'viewers': 1, 'views': 'false',
-                            **arguments})
-    try:
-        rc = runner.wait(timeout=1800)
-    except RunnerTimeout as exc:
-        raise SystemExit(f'bench-online: {exc}') from None
-    finally:
-        runner.kill()
-    time.sleep(0.5)
-    ex.shutdown()
-    node.destroy_node()
-    if rc != 0:
-        raise SystemExit(f'bench-online: the mission failed ({rc}):\n{runner.tail(40)}')
+    fly_or_exit({'n_drones': N, 'seed': SEED, 'viewers': 1, 'views': 'false', **arguments},
+                timeout=1800, what='bench-online',
+                observe=[(GlobalState, '/smog/global_state',
+                          lambda m: states.append((time.perf_counter(), m.step)))])
     slots = sum(1 for _, step in states if step >= 1)
     return slots, states[-1][0] - states[0][0]
 

@@ -9,48 +9,27 @@ received by an observer node. The in-process side plays the same start cells and
 """
 import argparse
 import os
-import threading
 import time
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from smog_bringup.runner import MissionRunner, RunnerTimeout, isolate_ros_graph
+from smog_bringup.runner import fly_or_exit, isolate_ros_graph
 from smog_msgs.msg import EpisodeStart, GlobalState
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, run_episode
 
 
 def ros_run(n_drones, episodes, seed):
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    rclpy.init()
-    node = rclpy.create_node('bench_ros_observer')
     states, starts = [], []
-    node.create_subscription(GlobalState, '/smog/global_state',
-                             lambda m: states.append((time.perf_counter(), m.episode, m.step)), qos)
-    node.create_subscription(EpisodeStart, '/smog/episode_start',
-                             lambda m: starts.append(list(m.start_cells)), qos)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    threading.Thread(target=ex.spin, daemon=True).start()
-    t0 = time.perf_counter()
-    runner = MissionRunner({'n_drones': n_drones, 'mode': 'random', 'episodes': episodes,
-                            'seed': seed, 'viewers': 1})
-    try:
-        rc = runner.wait(timeout=600)
-    except RunnerTimeout as exc:
-        raise SystemExit(f'bench-ros: {exc}') from None
-    finally:
-        runner.kill()
-    wall = time.perf_counter() - t0
-    time.sleep(0.5)
-    ex.shutdown()
-    node.destroy_node()
+    rclpy.init()
+    wall = fly_or_exit(
+        {'n_drones': n_drones, 'mode': 'random', 'episodes': episodes, 'seed': seed,
+         'viewers': 1}, timeout=600, what='bench-ros',
+        observe=[(GlobalState, '/smog/global_state',
+                  lambda m: states.append((time.perf_counter(), m.episode, m.step))),
+                 (EpisodeStart, '/smog/episode_start',
+                  lambda m: starts.append(list(m.start_cells)))])
     rclpy.try_shutdown()
-    if rc != 0:
-        raise SystemExit(f'bench-ros: the mission failed ({rc}):\n{runner.tail(40)}')
     slots = sum(1 for _, _, step in states if step >= 1)
     elapsed = states[-1][0] - states[0][0]
     return slots, elapsed, wall, starts

@@ -15,6 +15,7 @@ copied to ``stream`` when given.
 """
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -28,7 +29,7 @@ from typing import Optional, TextIO
 
 from . import launch_main
 
-__all__ = ['MissionRunner', 'RunnerTimeout', 'isolate_ros_graph']
+__all__ = ['MissionRunner', 'RunnerTimeout', 'isolate_ros_graph', 'fly_or_exit']
 
 _POLL_S = 0.1
 
@@ -161,3 +162,44 @@ class MissionRunner:
         self._reader.join(timeout=5)
         shutil.rmtree(self.params_dir, ignore_errors=True)
         return status
+
+
+def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
+                observe=()) -> float:
+    """A benchmark's mission, flown to its end: returns its wall time (s). observe:
+    (message type, topic, callback) subscriptions of an rclpy node of this process, spun
+    while it flies (reliable, transient local, deep: a late joiner misses nothing; the
+    caller has initialised rclpy). A mission that fails or runs past `timeout` ends the
+    script (SystemExit) with the reason and the tail of its output, `what` naming it."""
+    node = ex = None
+    if observe:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node = rclpy.create_node(f'{what.replace("-", "_")}_observer_{next(_observers)}')
+        for msg_type, topic, callback in observe:
+            node.create_subscription(msg_type, topic, callback, qos)
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        threading.Thread(target=ex.spin, daemon=True).start()
+    t0 = time.perf_counter()
+    runner = MissionRunner(arguments)
+    try:
+        rc = runner.wait(timeout=timeout)
+    except RunnerTimeout as exc:
+        raise SystemExit(f'{what}: {exc}') from None
+    finally:
+        runner.kill()
+    wall = time.perf_counter() - t0
+    if node is not None:
+        time.sleep(0.5)   # the last messages still in flight
+        ex.shutdown()
+        node.destroy_node()
+    if rc != 0:
+        raise SystemExit(f'{what}: the mission failed ({rc}):\n{runner.tail(40)}')
+    return wall
+
+
+_observers = itertools.count()
