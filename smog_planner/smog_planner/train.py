@@ -205,9 +205,12 @@ class _Team:
         self.obs = np.zeros((n, width), np.float32)
         self.mask = np.zeros((n, env.n_actions), np.bool_)
         self.scale = 1.0
+        self.view = None  # the slot's TeamView, kept for cell-feature learners
 
     def _take(self, obs_dict) -> None:
-        feats = None if self.features is None else self.features(view_from_env(self.env))
+        if self.features is not None:  # the slot's view: the features of its acting too
+            self.view = view_from_env(self.env)
+        feats = None if self.features is None else self.features(self.view)
         for i, a in enumerate(self.agents):
             if a in obs_dict:
                 self.obs[i] = obs_dict[a]["observation"] if feats is None else feats[i]
@@ -538,9 +541,11 @@ class Trainer:
         if team.features is None:
             actions, st.tally.epsilon = self.learner.act(obs, mask, live)  # landed rows: land
         else:  # drones choose in turn, each from the features given its teammates' picks
-            view, st.tally.epsilon = view_from_env(team.env), self.learner.epsilon()
-            actions, seen = act_in_turn(self.learner.net, lambda p: team.features(view, p), mask,
-                                        st.tally.epsilon, self.learner.explore_rngs, live)
+            st.tally.epsilon = self.learner.epsilon()
+            # before any pick they are the slot's features, which team.obs already holds
+            encode = lambda p: team.features(team.view, p) if len(p) else obs  # noqa: E731
+            actions, seen = act_in_turn(self.learner.net, encode, mask, st.tally.epsilon,
+                                        self.learner.explore_rngs, live)
             obs[live] = seen[live]
         rewards, dones, truncated, info = team.step(actions)
         update = self.learner.observe(obs, actions, rewards, team.obs, team.mask, dones, truncated)
