@@ -2,6 +2,12 @@
 
     try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: destroy_node();
     rclpy.try_shutdown()   (no `with rclpy.init()`: that is newer than Jazzy)
+
+SIGINT is Python's own KeyboardInterrupt, not rclpy's signal handler: that handler shuts the
+context down from its own thread, and a node destroyed on the main thread meanwhile could
+hang in rcl_node_fini holding the GIL (seen about once in 40 missions: the launcher then had to
+SIGTERM it). Here teardown is one thread, in order: spin ends, the node is destroyed, the
+context is shut down.
 """
 import faulthandler
 import signal
@@ -9,14 +15,19 @@ import sys
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+# Python runs a signal handler only between bytecodes: the executor wakes at least this often.
+_WAKE_S = 0.1
 
 
 def run(node_class, args=None) -> None:
     # A node still running when the launcher escalates to SIGTERM is stuck: say where (every
-    # thread's stack, on stderr), then let rclpy's handler go on as usual.
+    # thread's stack, on stderr), then die as SIGTERM does.
     faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
-    rclpy.init(args=args)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -24,15 +35,12 @@ def run(node_class, args=None) -> None:
         except (ValueError, OSError, ParameterException) as e:  # bad parameters or files
             print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
             raise SystemExit(1) from None
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RuntimeError:
-        # Seen under load: SIGINT shuts the context down while the executor is taking a
-        # message, and the take fails ("Unable to convert call argument"). That is shutdown;
-        # any RuntimeError while the context is still up is a real error.
-        if rclpy.ok():
-            raise
     finally:
         if node is not None:
             node.destroy_node()
