@@ -4,6 +4,9 @@ Publishes /smog/episode_start, /smog/global_state, /smog/rewards, the analysis, 
 background maps and /diagnostics; subscribes /<drone>/observation and /<drone>/status.
 Exits 0 when the schedule (schedule.py: `episodes`, `steps`, evaluation blocks of online
 training every `eval_every` steps) is done; with `run_dir`, writes the learning curve there.
+With `journal`, every accepted observation and decision is journalled (journal.py) before it
+is used, and a restarted assimilator replays the journal through the same methods, publishing
+nothing, then re-publishes where it stands and goes on.
 """
 import dataclasses
 import json
@@ -21,6 +24,7 @@ from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import drone_ids, fields_provider, scenario_of_episode
 from smog_common.params import declare
+from smog_common.speakers import Speakers
 from smog_common.spin import run
 from smog_msgs.msg import (
     DroneStatus,
@@ -32,8 +36,9 @@ from smog_msgs.msg import (
 )
 
 from .assimilation import Assimilation, AssimilationConfig
-from .coordinator import Coordinator, ObservationIn
+from .coordinator import Coordinator, ObservationIn, Plausibility
 from .curve import EvalScalars, write_curve
+from .journal import Journal, JournalError
 from .params import AssimilatorParams
 from .schedule import Schedule
 
@@ -49,8 +54,11 @@ class AssimilatorNode(Node):
         self.ids = drone_ids(self.config.n_drones)
         start = None if p.start_cells == (-1,) else list(p.start_cells)
         self.core = Coordinator(self.grid, assimilation, self.ids, self.config.budget_array(),
-                                start_cells=start, seed=p.seed, silence_s=p.silence_s)
+                                start_cells=start, seed=p.seed, silence_s=p.silence_s,
+                                slot_timeout_s=p.slot_timeout_s, max_missed=p.max_missed,
+                                plausibility=Plausibility(p.ppm_max, p.max_ppm_per_m))
         self.refusals = Refusals(self.get_logger(), counts=self.core.counters)
+        self.speakers = Speakers(self, self.refusals, check=p.check_publishers)
         self.schedule = Schedule(p.schedule(), self.grid.n, self.config.n_drones)
         self.evaluating = False
         self.run_dir, self.walls, self.t0 = p.run_dir, [], time.monotonic()
@@ -64,6 +72,9 @@ class AssimilatorNode(Node):
         self.altitude, self.linger = p.altitude_m, p.linger_s
         self.summary_path = p.summary_path
         self.summaries = []
+        self.replaying = False
+        self.last_start = self.last_state = None
+        self.pending_begin = False  # replay ended between two episodes
 
         self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
         self.state_pub = self.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
@@ -73,10 +84,14 @@ class AssimilatorNode(Node):
         self.background_pub = self.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
-            self.create_subscription(Observation, f'/{drone}/{topics.OBSERVATION}',
-                                     lambda m, d=drone: self.on_observation(m, d), qos.EVENTS)
-            self.create_subscription(DroneStatus, f'/{drone}/{topics.DRONE_STATUS}',
-                                     self.on_status, qos.STATUS)
+            vehicle = f'/{drone}/drone'  # the simulated drone or the MAVLink bridge
+            obs = self.speakers.allow(f'/{drone}/{topics.OBSERVATION}', vehicle)
+            status = self.speakers.allow(f'/{drone}/{topics.DRONE_STATUS}', vehicle)
+            self.create_subscription(Observation, obs,
+                                     lambda m, d=drone, t=obs: self.on_observation(m, d, t),
+                                     qos.EVENTS)
+            self.create_subscription(DroneStatus, status,
+                                     lambda m, t=status: self.on_status(m, t), qos.STATUS)
         self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(), z=self.altitude))
         self.create_timer(0.05, self.check_silence)
         self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
@@ -88,7 +103,11 @@ class AssimilatorNode(Node):
         self.awaited_subscribers = self.config.n_drones + p.viewers
         self.startup_deadline = self._now() + p.startup_timeout_s
         self.started = False
-        self.startup_timer = self.create_timer(0.05, self.try_start)
+        self.journal = Journal(p.journal) if p.journal else None
+        if self.journal is not None and self.journal.recovered.records:
+            self.recover()
+        else:
+            self.startup_timer = self.create_timer(0.05, self.try_start)
 
     def assimilation_of(self, scenario: str, background: str) -> Assimilation:
         """BLUE over the fields of a scenario: x_b is a dispersion-model run; the provider
@@ -105,6 +124,55 @@ class AssimilatorNode(Node):
                              f'{provider!r} gives none')
         return Assimilation(fields.x_b, self.grid.coords, self.config.n_drones, config,
                             truth=fields.truth)
+
+    # -------------------------------------------------------------------- journal
+    def _journal(self, kind: str, **fields):
+        if self.journal is not None and not self.replaying:
+            self.journal.write(kind, **fields)
+
+    def _publish(self, pub, msg):
+        if not self.replaying:
+            pub.publish(msg)
+
+    def recover(self):
+        """Rebuild the state from the journal through the live path, publishing nothing; then
+        say where the mission stands (the latched start, the last state) and go on. Drones and
+        policies are keyed and re-send, so what the assimilator missed while down comes again."""
+        rec, log = self.journal.recovered, self.get_logger()
+        if rec.corrupt_bytes:
+            log.error(f'journal {self.journal.path}: {rec.reason}; {rec.corrupt_bytes} bytes '
+                      f'after record {len(rec.records)} set aside in {self.journal.path}'
+                      '.corrupt: going on from the last good record')
+        self.replaying = self.started = True
+        now = self._now()
+        for r in rec.records:
+            kind = r['k']
+            if kind == 'begin':
+                self.begin()
+                if [self.core.episode, self.core.cells.tolist(), self.evaluating] != \
+                        [r['episode'], r['start'], r['evaluation']]:
+                    raise JournalError(f'journal {self.journal.path} is not this mission\'s: '
+                                       f'its episode {r["episode"]} starts at {r["start"]}, '
+                                       f'this one {self.core.episode} at '
+                                       f'{self.core.cells.tolist()}')
+            elif kind == 'obs':
+                self.core.offer(ObservationIn(*r['o']), now)
+            elif kind == 'skip':
+                self.core.skip(r['drones'])
+            elif kind == 'lost':
+                self.core.mark_lost(r['drones'])
+            elif kind == 'close':
+                self.close_slot()
+        self.replaying = False
+        log.warn(f'recovered from journal {self.journal.path}: {len(rec.records)} records, '
+                 f'episode {self.core.episode} step {self.core.step}; going on')
+        if self.pending_begin:
+            return self.begin()
+        for pub, msg in ((self.start_pub, self.last_start), (self.state_pub, self.last_state)):
+            if msg is not None:
+                pub.publish(msg)
+        if self.core.ready():
+            self.close_slot()
 
     # -------------------------------------------------------------------- protocol
     def _stamp(self):
@@ -125,12 +193,16 @@ class AssimilatorNode(Node):
             self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(),
                                                 z=self.altitude))
             self.get_logger().info(f'episode {self.core.episode + 1}: scenario {scenario!r}')
+        self.pending_begin = False
         plan = self.core.begin_episode(self._now(), nxt.start_cells)
+        self._journal('begin', episode=plan.episode, start=plan.start_cells.tolist(),
+                      evaluation=nxt.evaluation)
         m = EpisodeStart(episode=plan.episode, drone_ids=list(plan.drone_ids),
                          start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist(),
                          evaluation=nxt.evaluation)
         m.header.stamp, m.header.frame_id = self._stamp(), 'map'
-        self.start_pub.publish(m)
+        self.last_start = m
+        self._publish(self.start_pub, m)
         kind = 'evaluation episode' if nxt.evaluation else 'episode'
         self.get_logger().info(f'{kind} {plan.episode}: start cells {plan.start_cells.tolist()}')
 
@@ -153,41 +225,54 @@ class AssimilatorNode(Node):
         self.started = True
         self.begin()
 
-    def on_status(self, msg: DroneStatus):
+    def on_status(self, msg: DroneStatus, topic: str):
         # A bridge still talks when its vehicle has gone silent: only a live link is news.
-        if msg.link_state != DroneStatus.LINK_OK:
+        if msg.link_state != DroneStatus.LINK_OK or not self.speakers.admits(topic, 'status'):
             return
         self.heard_ids.add(msg.drone_id)
         self.core.heard(msg.drone_id, self._now())
 
-    def on_observation(self, msg: Observation, topic_drone: str):
-        if self.finished:
+    def on_observation(self, msg: Observation, topic_drone: str, topic: str):
+        if self.finished or not self.speakers.admits(topic, 'observation'):
             return
         if msg.drone_id != topic_drone:
             self.refusals.refuse('invalid', 'observation',
                                  f'{msg.drone_id!r} on /{topic_drone}/{topics.OBSERVATION}')
             return
-        v = self.core.offer(ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell,
-                                          msg.ppm, msg.budget_remaining, msg.landed),
-                            self._now())
+        o = ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell, msg.ppm,
+                          msg.budget_remaining, msg.landed)
+        v = self.core.offer(o, self._now())
         if not v.accepted:
-            self.refusals.log(v.kind, 'observation', v.reason)
-        if self.core.ready():  # a refused reading of an awaited drone also completes the slot
+            return self.refusals.log(v.kind, 'observation', v.reason)
+        self._journal('obs', o=list(dataclasses.astuple(o)))
+        if self.core.ready():
             self.close_slot()
 
     def check_silence(self):
         if not self.started or self.finished or self.core.ready():
             return
-        silent = self.core.silent(self._now())
+        now, where = self._now(), f'episode {self.core.episode} step {self.core.step}'
+        silent = self.core.silent(now)
         if silent:
-            self.get_logger().error(f'episode {self.core.episode} step {self.core.step}: '
-                                    f'no word from {silent} for {self.core.silence_s} s: '
-                                    'marked lost, the episode goes on without them')
+            self.get_logger().error(f'{where}: no word from {silent} for {self.core.silence_s} '
+                                    's: marked lost, the episode goes on without them')
             self.core.mark_lost(silent)
-            if self.core.ready():
-                self.close_slot()
+            self._journal('lost', drones=silent)
+        overdue = self.core.overdue(now)
+        if overdue:
+            lost = self.core.skip(overdue)
+            self._journal('skip', drones=overdue)
+            self.get_logger().error(f'{where}: {overdue} did not report within '
+                                    f'{self.core.slot_timeout_s} s: the slot goes on without '
+                                    f'them' + (f'; {lost} missed {self.core.max_missed} slots '
+                                               'in a row: lost' if lost else ''))
+        if self.core.ready():
+            self.close_slot()
 
     def close_slot(self):
+        if self.journal is not None and not self.replaying:
+            self._journal('close', episode=self.core.episode, step=self.core.step)
+            self.journal.sync()  # durable before it is used
         out = self.core.close_slot(self._now())
         r = out.result
         stamp = self._stamp()
@@ -196,7 +281,7 @@ class AssimilatorNode(Node):
                             team_reward=float(r.team_reward), drone_ids=list(self.ids),
                             rewards=r.rewards.tolist())
             m.header.stamp, m.header.frame_id = stamp, 'map'
-            self.reward_pub.publish(m)
+            self._publish(self.reward_pub, m)
         analysis = map_msg(self.grid, r.x_a, stamp, z=self.altitude)
         variance = map_msg(self.grid, r.variance, stamp, 'variance', 'ppm^2', z=self.altitude)
         s = GlobalState(episode=out.episode, step=out.step, drone_ids=list(self.ids),
@@ -204,9 +289,10 @@ class AssimilatorNode(Node):
                         budgets=out.budgets.tolist(), active=out.active.tolist(),
                         analysis=analysis, variance=variance, done=out.done)
         s.header.stamp, s.header.frame_id = stamp, 'map'
-        self.state_pub.publish(s)
-        self.analysis_pub.publish(analysis)
-        self.variance_pub.publish(variance)
+        self.last_state = s
+        self._publish(self.state_pub, s)
+        self._publish(self.analysis_pub, analysis)
+        self._publish(self.variance_pub, variance)
         if out.done:
             self.end_episode(out)
 
@@ -236,14 +322,22 @@ class AssimilatorNode(Node):
                                    f'+- {row.std:.3g} ppm over {len(row.mae)} episodes')
             if self.run_dir:
                 write_curve(self.run_dir, self.schedule.rows, self.walls)
-            if self.scalars is not None:
+            if self.scalars is not None and not self.replaying:
                 self.scalars.add(row)
         elif not self.evaluating and self.schedule.training:
             total = self.schedule.config.steps
             self.get_logger().info(f'training: {self.schedule.steps}'
                                    f'{f"/{total}" if total else ""} steps, '
                                    f'{self.schedule.episodes} episodes')
-        self.begin()
+        if self.replaying:  # the journal's next record says whether an episode began
+            self.pending_begin = True
+        else:
+            self.begin()
+
+    def destroy_node(self):
+        if self.journal is not None:
+            self.journal.close()
+        return super().destroy_node()
 
     def publish_diagnostics(self):
         c = dict(self.core.counters, episode=self.core.episode, step=self.core.step,

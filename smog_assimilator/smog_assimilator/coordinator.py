@@ -1,9 +1,11 @@
 """The assimilator's side of the slot protocol (docs/architecture.md), without ROS.
 
-Keeps the episode/step clock, takes observations keyed by (episode, step, drone) -- duplicates
-are idempotent, stale/future/unknown/invalid ones are refused with a reason and counted --,
-marks silent drones lost, and closes each slot through Assimilation (BLUE, reward, split).
-The assimilator node adds only parameters, messages and timers.
+Keeps the episode/step clock, takes observations keyed by (episode, step, drone) -- an exact
+repeat is a duplicate, stale/future/unknown/invalid/implausible ones are refused with a reason
+and counted, and a refused reading never takes the place of the genuine one --, skips a drone
+that misses the slot deadline (lost after `max_missed` misses in a row), marks silent drones
+lost, and closes each slot through Assimilation (BLUE, reward, split). The assimilator node
+adds only parameters, messages and timers.
 """
 from __future__ import annotations
 
@@ -23,6 +25,26 @@ MAX_PPM = 1e6
 
 
 @dataclass(frozen=True)
+class Plausibility:
+    """Limits beyond which a well-formed reading is refused as implausible (a faulty sensor or
+    a forged message), not assimilated: a single 5e5 ppm reading would cost the map 5e3 ppm MAE.
+
+    ppm_max: the sensor's range. max_ppm_per_m: the largest change between a drone's two
+    consecutive readings per metre between their cells; the steepest plume of the benchmark
+    family changes by 9.9 ppm/m (0 = no limit).
+    """
+
+    ppm_max: float = 1e4
+    max_ppm_per_m: float = 100.0
+
+    def __post_init__(self):
+        if not 0 < self.ppm_max <= MAX_PPM:
+            raise ValueError(f'ppm_max must be in (0, {MAX_PPM:g}], got {self.ppm_max!r}')
+        if not (math.isfinite(self.max_ppm_per_m) and self.max_ppm_per_m >= 0):
+            raise ValueError(f'max_ppm_per_m must be >= 0, got {self.max_ppm_per_m!r}')
+
+
+@dataclass(frozen=True)
 class ObservationIn:
     """The fields of an Observation message the coordinator uses."""
 
@@ -37,7 +59,7 @@ class ObservationIn:
 
 @dataclass(frozen=True)
 class Verdict:
-    kind: str  # 'accepted', 'duplicate', 'stale', 'future', 'unknown', 'invalid'
+    kind: str  # 'accepted', 'duplicate', 'stale', 'future', 'unknown', 'invalid', 'implausible'
     reason: str = ''
 
     @property
@@ -73,10 +95,15 @@ class Coordinator:
     from `seed` (the same stream as SmogParallelEnv.reset(seed) then plain resets).
     silence_s: a drone expected in the current slot that has not been heard of (observation
     or status) for this long is marked lost; the slot then closes without it.
+    slot_timeout_s: a drone alive but not reporting (heartbeats do not count) this long after
+    its slot opened misses the slot: it closes without it (nothing sensed, position and budget
+    unchanged); after max_missed misses in a row the drone is lost for the episode.
     """
 
     def __init__(self, grid: Grid, assimilation: Assimilation, drone_ids, budgets,
-                 start_cells=None, seed: int = 0, silence_s: float = 10.0):
+                 start_cells=None, seed: int = 0, silence_s: float = 10.0,
+                 slot_timeout_s: float = 120.0, max_missed: int = 3,
+                 plausibility: Plausibility = Plausibility()):
         self.grid = grid
         self.assimilation = assimilation
         self.drone_ids = tuple(drone_ids)
@@ -93,9 +120,13 @@ class Coordinator:
         if self.fixed_start is not None and (self.fixed_start.shape != (N,) or np.any(
                 (self.fixed_start < 0) | (self.fixed_start >= grid.n))):
             raise ValueError(f'start_cells must be {N} cells in [0, {grid.n})')
-        if not (math.isfinite(silence_s) and silence_s > 0):
-            raise ValueError(f'silence_s must be > 0, got {silence_s!r}')
-        self.silence_s = silence_s
+        for name, value in (('silence_s', silence_s), ('slot_timeout_s', slot_timeout_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be > 0, got {value!r}')
+        if max_missed < 1:
+            raise ValueError(f'max_missed must be >= 1, got {max_missed!r}')
+        self.silence_s, self.slot_timeout_s, self.max_missed = silence_s, slot_timeout_s, max_missed
+        self.plausibility = plausibility
         self._rng = np.random.default_rng(seed)
         self._index = {d: i for i, d in enumerate(self.drone_ids)}
         self.counters = Counter()
@@ -104,6 +135,7 @@ class Coordinator:
         self.lost = np.zeros(N, dtype=bool)
         self.active = np.zeros(N, dtype=bool)
         self._heard = np.full(N, -math.inf)
+        self._opened = -math.inf
 
     # ------------------------------------------------------------------ episodes
     def begin_episode(self, now: float, start_cells=None) -> EpisodePlan:
@@ -124,8 +156,12 @@ class Coordinator:
         self.budgets = self.b_max.copy()
         self.active = np.ones(N, dtype=bool)
         self.lost = np.zeros(N, dtype=bool)
-        self._received: dict[int, ObservationIn | None] = {}  # None: reading refused
+        self.missed = np.zeros(N, dtype=np.int64)  # slots missed in a row
+        self.ppm = np.full(N, np.nan)              # each drone's last accepted reading
+        self._received: dict[int, ObservationIn] = {}
+        self._skipped: set[int] = set()
         self._heard = np.full(N, now)  # starts the silence clock for everyone
+        self._opened = now
         return EpisodePlan(self.episode, self.drone_ids, start.copy(), self.b_max.copy())
 
     @property
@@ -143,17 +179,11 @@ class Coordinator:
     def offer(self, obs: ObservationIn, now: float) -> Verdict:
         v = self._judge(obs)
         self.counters[v.kind] += 1
-        i = self._index.get(obs.drone_id)
-        if v.accepted or (v.kind == 'invalid' and self._awaited(i)):
-            # A drone never re-sends a refused reading: the slot goes on without one from it
-            # (position and budget unchanged), or it would wait for ever.
-            self._received[i] = obs if v.accepted else None
+        if v.accepted:
+            i = self._index[obs.drone_id]
+            self._received[i] = obs
             self._heard[i] = max(self._heard[i], now)
         return v
-
-    def _awaited(self, i) -> bool:
-        return (i is not None and self.episode >= 0 and bool(self.expected[i])
-                and i not in self._received)
 
     def _judge(self, o: ObservationIn) -> Verdict:
         i = self._index.get(o.drone_id)
@@ -170,9 +200,9 @@ class Coordinator:
                            f'{key}: current step is {self.step}')
         if self.lost[i]:
             return Verdict('stale', f'{key}: drone was marked lost')
+        if i in self._skipped:
+            return Verdict('stale', f'{key}: past the slot deadline, the slot goes on without it')
         if i in self._received:
-            if self._received[i] is None:
-                return Verdict('invalid', f'{key}: its reading of this step was already refused')
             same = self._received[i] == o or (self._received[i].landed and o.landed)
             return Verdict('duplicate' if same else 'invalid',
                            f'{key}: already received' + ('' if same else ' a different reading'))
@@ -190,12 +220,48 @@ class Coordinator:
                 and 0 <= o.budget_remaining <= self.budgets[i] * (1 + 1e-9)):
             return Verdict('invalid', f'{key}: budget {o.budget_remaining!r} m after '
                                       f'{self.budgets[i]!r} m')
+        return self._plausible(i, o, key)
+
+    def _plausible(self, i: int, o: ObservationIn, key: str) -> Verdict:
+        if o.landed:
+            return Verdict('accepted')
+        limits = self.plausibility
+        if o.ppm > limits.ppm_max:
+            return Verdict('implausible', f'{key}: {o.ppm:g} ppm is above the sensor range '
+                                          f'{limits.ppm_max:g} ppm')
+        if limits.max_ppm_per_m and np.isfinite(self.ppm[i]):
+            d = float(self.grid.distance(self.cells[i], o.cell))
+            if abs(o.ppm - self.ppm[i]) > limits.max_ppm_per_m * d:
+                return Verdict('implausible', f'{key}: {self.ppm[i]:g} -> {o.ppm:g} ppm over '
+                                              f'{d:g} m, more than {limits.max_ppm_per_m:g} '
+                                              'ppm/m')
         return Verdict('accepted')
 
     def ready(self) -> bool:
-        """Every awaited drone has reported for the current step."""
-        return self.episode >= 0 and all(i in self._received
+        """Every awaited drone has reported for the current step, or missed its deadline."""
+        return self.episode >= 0 and all(i in self._received or i in self._skipped
                                           for i in np.flatnonzero(self.expected))
+
+    def overdue(self, now: float) -> list:
+        """Awaited drones that have not reported within slot_timeout_s of the slot opening."""
+        if now - self._opened <= self.slot_timeout_s:
+            return []
+        return [self.drone_ids[i] for i in np.flatnonzero(self.expected)
+                if i not in self._received and i not in self._skipped]
+
+    def skip(self, drone_ids) -> list:
+        """Close the slot without these (overdue) drones; returns those now lost, having
+        missed max_missed slots in a row."""
+        lost = []
+        self.counters['missed_slot'] += len(drone_ids)
+        for d in drone_ids:
+            i = self._index[d]
+            self._skipped.add(i)
+            self.missed[i] += 1
+            if self.missed[i] >= self.max_missed:
+                lost.append(d)
+        self.mark_lost(lost)
+        return lost
 
     def silent(self, now: float) -> list:
         """Awaited drones silent for longer than silence_s (to be marked lost)."""
@@ -218,17 +284,18 @@ class Coordinator:
         sensed = np.zeros(N, dtype=bool)
         ppm = np.full(N, np.nan)
         for i, o in self._received.items():
-            if o is None:  # refused reading: nothing sensed, nothing moved
-                continue
             self.cells[i], self.budgets[i] = o.cell, o.budget_remaining
+            self.missed[i] = 0
             if o.landed:
                 self.active[i] = False
             else:
                 sensed[i], ppm[i] = True, o.ppm
+        self.ppm[sensed] = ppm[sensed]
         result = self.assimilation.assimilate(self.step, self.cells, ppm, sensed)
         outcome = SlotOutcome(self.episode, self.step, result, self.cells.copy(),
                               self.budgets.copy(), self.active.copy(), not self.active.any())
         self.step += 1
-        self._received = {}
+        self._received, self._skipped = {}, set()
         self._heard = np.maximum(self._heard, now)  # a new slot: flight time starts now
+        self._opened = now
         return outcome

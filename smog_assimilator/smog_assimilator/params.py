@@ -51,6 +51,22 @@ class AssimilatorParams:
                         '(GT = uses the truth)')
     silence_s: float = param(10.0, 'a drone not heard of (observation or status) for this '
                              'long is marked lost')
+    slot_timeout_s: float = param(120.0, 'a drone that has not reported this long after its '
+                                  'slot opened (heartbeats or not) is skipped for the slot: '
+                                  'longer than the longest flight plus hover')
+    max_missed: int = param(3, 'a drone skipped this many slots in a row is lost for the '
+                            'episode')
+    ppm_max: float = param(1e4, 'readings above this are refused as implausible: the '
+                           "sensor's range, ppm")
+    max_ppm_per_m: float = param(100.0, 'readings changing faster than this between a '
+                                 "drone's two cells are refused as implausible, ppm/m "
+                                 '(0 = no limit; the steepest benchmark plume: 9.9)')
+    check_publishers: bool = param(True, "refuse observations and status while a node other "
+                                   "than the drone's vehicle node publishes on their topic "
+                                   '(smog_common/speakers.py)')
+    journal: str = param('', 'append every accepted observation and decision here (fsync per '
+                         'slot); a restarted assimilator rebuilds its state from it ("" = '
+                         'none)')
     altitude_m: float = param(2.0, 'z of published positions and maps')
     diagnostics_period_s: float = param(1.0, 'period of /diagnostics')
     linger_s: float = param(1.0, 'after the last episode, keep publishing this long, then exit')

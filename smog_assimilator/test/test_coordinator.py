@@ -53,21 +53,68 @@ def test_keys_and_duplicates_are_refused_and_counted():
 
 @pytest.mark.parametrize('bad', [
     dict(cell=400), dict(cell=5),                 # off the grid; not the planned start cell
-    dict(ppm=float('nan')), dict(ppm=-1.0), dict(ppm=1e308),
-    dict(budget=float('inf')), dict(budget=2500.0),  # a budget cannot grow
+    dict(ppm=float('nan')), dict(ppm=-1.0), dict(ppm=1e308), dict(ppm=float('inf')),
+    dict(budget=float('inf')), dict(budget=2500.0), dict(budget=-1.0),  # a budget cannot grow
 ])
-def test_a_refused_reading_does_not_stall_the_slot(bad):
+def test_a_refused_reading_never_takes_the_place_of_the_genuine_one(bad):
     c = _coord(start_cells=[3, 4])
     c.begin_episode(0.0)
     c.offer(_obs('drone_0', 0, 0, 3), 0)
     fields = dict(cell=4, ppm=5.0, budget=1900.0) | bad
     assert c.offer(_obs('drone_1', 0, 0, fields['cell'], fields['ppm'], fields['budget']),
                    0).kind == 'invalid'
-    assert c.ready()  # the drone will not send it again: go on without its reading
-    assert c.offer(_obs('drone_1', 0, 0, 4), 0).kind == 'invalid'
+    assert not c.ready()
+    assert c.offer(_obs('drone_1', 0, 0, 4, ppm=7.0), 0).accepted
     out = c.close_slot(1.0)
+    assert list(out.result.sensed) == [True, True] and list(c.ppm) == [5.0, 7.0]
+
+
+def test_implausible_readings_are_refused():
+    from smog_assimilator.coordinator import Plausibility
+    c = _coord(start_cells=[3, 4], plausibility=Plausibility(ppm_max=1000.0, max_ppm_per_m=2.0))
+    c.begin_episode(0.0)
+    assert c.offer(_obs('drone_0', 0, 0, 3, ppm=5e5), 0).kind == 'implausible'
+    assert c.offer(_obs('drone_0', 0, 0, 3, ppm=10.0), 0).accepted
+    c.offer(_obs('drone_1', 0, 0, 4), 0)
+    c.close_slot(0.5)
+    # 50 m to the next cell: at most 100 ppm of change
+    assert c.offer(_obs('drone_0', 0, 1, 2, ppm=111.0), 1).kind == 'implausible'
+    assert c.offer(_obs('drone_0', 0, 1, 2, ppm=109.0), 1).accepted
+    assert c.counters['implausible'] == 2
+    with pytest.raises(ValueError, match='ppm_max'):
+        Plausibility(ppm_max=0)
+
+
+def test_a_drone_past_the_slot_deadline_is_skipped_then_lost():
+    c = _coord(start_cells=[3, 4], slot_timeout_s=5.0, max_missed=2)
+    c.begin_episode(0.0)
+    c.offer(_obs('drone_0', 0, 0, 3), 0.1)
+    c.heard('drone_1', 4.9)              # heartbeats do not extend the deadline
+    assert c.overdue(5.0) == [] and c.overdue(5.1) == ['drone_1']
+    assert c.skip(['drone_1']) == [] and c.ready()
+    assert c.offer(_obs('drone_1', 0, 0, 4), 5.2).kind == 'stale'   # too late
+    out = c.close_slot(5.2)
     assert list(out.result.sensed) == [True, False] and out.active.all()
     assert list(out.cells) == [3, 4] and list(out.budgets) == [1900.0, 2000.0]
+    c.offer(_obs('drone_0', 0, 1, 13, budget=1850.0), 6.0)
+    assert c.overdue(10.0) == [] and c.overdue(10.3) == ['drone_1']
+    assert c.skip(['drone_1']) == ['drone_1'] and list(c.lost) == [False, True]
+    assert c.counters['missed_slot'] == 2
+    out = c.close_slot(10.3)
+    assert list(out.active) == [True, False]
+
+
+def test_reporting_again_resets_the_missed_count():
+    c = _coord(start_cells=[3, 4], slot_timeout_s=1.0, max_missed=2)
+    c.begin_episode(0.0)
+    c.offer(_obs('drone_0', 0, 0, 3), 0)
+    c.skip(c.overdue(1.5))
+    c.close_slot(1.5)
+    c.offer(_obs('drone_0', 0, 1, 13), 2.0)
+    c.offer(_obs('drone_1', 0, 1, 14), 2.0)   # flew on from its real cell
+    c.close_slot(2.0)
+    c.offer(_obs('drone_0', 0, 2, 23), 2.5)
+    assert c.skip(c.overdue(3.5)) == [] and not c.lost.any()
 
 
 def test_a_move_must_move():
@@ -140,5 +187,9 @@ def test_configuration_errors():
         _coord(start_cells=[3, 400])
     with pytest.raises(ValueError, match='silence_s'):
         _coord(silence_s=0)
+    with pytest.raises(ValueError, match='slot_timeout_s'):
+        _coord(slot_timeout_s=float('nan'))
+    with pytest.raises(ValueError, match='max_missed'):
+        _coord(max_missed=0)
     with pytest.raises(ValueError, match='budgets'):
         Coordinator(GRID, Assimilation(X_B, GRID.coords, 2), IDS, -5.0)

@@ -24,6 +24,12 @@ assimilator:
     v0: 0.0                    # observation-error variance, ppm^2
     scheme: difference         # equal_split, difference, gt_equal_split, gt_difference (GT = uses the truth)
     silence_s: 10.0            # a drone not heard of (observation or status) for this long is marked lost
+    slot_timeout_s: 120.0      # a drone that has not reported this long after its slot opened (heartbeats or not) is skipped for the slot: longer than the longest flight plus hover
+    max_missed: 3              # a drone skipped this many slots in a row is lost for the episode
+    ppm_max: 10000.0           # readings above this are refused as implausible: the sensor's range, ppm
+    max_ppm_per_m: 100.0       # readings changing faster than this between a drone's two cells are refused as implausible, ppm/m (0 = no limit; the steepest benchmark plume: 9.9)
+    check_publishers: true     # refuse observations and status while a node other than the drone's vehicle node publishes on their topic (smog_common/speakers.py)
+    journal: ""                # append every accepted observation and decision here (fsync per slot); a restarted assimilator rebuilds its state from it ("" = none)
     altitude_m: 2.0            # z of published positions and maps
     diagnostics_period_s: 1.0  # period of /diagnostics
     linger_s: 1.0              # after the last episode, keep publishing this long, then exit

@@ -42,6 +42,14 @@ launch:
     default: '10.0'
     description: Seconds without news after which the assimilator marks a drone lost
 - arg:
+    name: slot_timeout_s
+    default: '120.0'
+    description: Seconds a drone has to report a slot (heartbeats or not) before the slot goes on without it
+- arg:
+    name: journal
+    default: ''
+    description: "The assimilator's journal file: every accepted observation, fsync'd per slot; a restarted assimilator (respawned on a crash) goes on from it"
+- arg:
     name: alpha
     default: '0.3'
     description: Background-error slope (sigma = alpha x_b) of BLUE, for the assimilator and greedy_variance
@@ -133,6 +141,8 @@ launch:
     namespace: /
     output: screen
     on_exit: shutdown    # ROS 2's "required": the mission ends when the assimilator does
+    respawn: "$(eval '\"$(var journal)\" != \"\"')"   # a crash: back up from the journal
+    respawn_max_retries: 3
     param:
     - from: $(find-pkg-share smog_bringup)/config/assimilator.yaml
     - {name: n_drones, value: $(var n_drones)}
@@ -148,6 +158,8 @@ launch:
     - {name: switch_episode, value: $(var switch_episode)}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
+    - {name: slot_timeout_s, value: "$(eval 'float($(var slot_timeout_s))')"}
+    - {name: journal, value: "'$(var journal)'"}
     - {name: viewers, value: $(var viewers)}
     - {name: alpha, value: "$(eval 'float($(var alpha))')"}
     - {name: delta, value: "$(eval 'float($(var delta))')"}

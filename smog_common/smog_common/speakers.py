@@ -1,0 +1,58 @@
+"""Who may speak on the mission's topics: the ROS graph's publisher identities.
+
+The wheels' Fast DDS is built without DDS Security (no PKI-DH authentication, no access
+control), so SROS2 cannot be used, and Jazzy's rclpy does not say which publisher sent a
+message. What the graph does say is which nodes publish on a topic. A protocol topic has its
+speakers (the assimilator for /smog/*, drone i's vehicle node for its observations and status,
+its policy for its waypoints); while any other node publishes on it -- or did, within
+`grace_s`, since a message is handled a little after it arrived -- its messages are refused
+as 'intruder', counted and logged once per intruder. The senders re-send (at-least-once), so
+the genuine message gets through once the intruder has gone.
+
+What this stops: a stray or forged publisher under another node name (`ros2 topic pub`, a
+misconfigured or replaying node) can neither feed the map nor push the protocol around. What
+it does not stop: a publisher that takes an authorised node's name; against that only DDS
+Security helps, and the content checks of every node (keys, sizes, ranges, plausibility).
+"""
+from __future__ import annotations
+
+import time
+
+
+class Speakers:
+    def __init__(self, node, refusals, grace_s: float = 1.0, check: bool = True):
+        self.node, self.refusals = node, refusals
+        self.grace_s, self.check = grace_s, check
+        self._allowed: dict[str, frozenset] = {}
+        self._seen: dict[str, float] = {}     # topic -> when an intruder was last seen
+        self._named: set = set()               # (topic, intruder) already logged
+
+    def allow(self, topic: str, *node_names: str) -> str:
+        """Only these fully qualified nodes (e.g. '/assimilator', '/drone_0/policy') may
+        publish on `topic`; returns the resolved topic name."""
+        resolved = self.node.resolve_topic_name(topic)
+        self._allowed[resolved] = frozenset(node_names)
+        return resolved
+
+    def admits(self, topic: str, what: str) -> bool:
+        """Whether a message just taken from `topic` may be used (False: refused, counted)."""
+        if not self.check:
+            return True
+        allowed, now = self._allowed[topic], time.monotonic()
+        intruders = sorted({_fqn(p) for p in self.node.get_publishers_info_by_topic(topic)}
+                           - allowed)
+        for who in intruders:
+            self._seen[topic] = now
+            if (topic, who) not in self._named:
+                self._named.add((topic, who))
+                self.node.get_logger().warning(
+                    f'{who} publishes on {topic}, where only {sorted(allowed)} may: its '
+                    'messages are refused while it is there')
+        if now - self._seen.get(topic, -float('inf')) <= self.grace_s:
+            self.refusals.refuse('intruder', what, f'another node publishes on {topic}')
+            return False
+        return True
+
+
+def _fqn(info) -> str:
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
