@@ -38,6 +38,7 @@ class Driver:
         self.bridge = subprocess.Popen(
             [EXE, '--ros-args', '-r', '__ns:=/drone_0', '-p', f'connection:={sitl.url()}',
              '-p', f'arrival_radius_m:={RADIUS}', '-p', 'speed_m_s:=10.0',
+             '-p', 'check_publishers:=false',  # this driver speaks for the mission
              *[a for p in params for a in ('-p', p)]],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if not rclpy.ok():

@@ -156,8 +156,8 @@ def test_killed_drone_is_marked_lost_and_the_episode_finishes(observer):
     # Only drone_1 was lost: the others went inactive exactly when they reported landing.
     lost_lines = [line for line in mission.output.splitlines() if 'marked lost' in line]
     assert lost_lines and all("['drone_1']" in line for line in lost_lines), lost_lines
-    for j in (0, 2):
-        landed = [o.step for o in observer.get(f'/drone_{j}/observation') if o.landed]
+    for j in (0, 2):  # a drone re-sends its last reading until the protocol moves on
+        landed = sorted({o.step for o in observer.get(f'/drone_{j}/observation') if o.landed})
         first_inactive = min(s.step for s in states if not s.active[j])
         assert landed == [first_inactive], (j, landed, first_inactive)
 
@@ -222,6 +222,11 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
         bad[2][1].step = awaited
         for topic, msg in bad:
             pubs[topic].publish(msg)
+        # Gone once sent, as `ros2 topic pub --once`: while a stranger publishes on a topic its
+        # listeners refuse everything there (smog_common/speakers.py), and the senders re-send.
+        time.sleep(1.0)
+        for topic in list(pubs):
+            node.destroy_publisher(pubs.pop(topic))
         assert mission.wait(180) == 0, mission.output[-4000:]
         observer.wait_for(_done, 10, 'the final global state')
     finally:

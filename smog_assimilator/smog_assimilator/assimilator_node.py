@@ -24,7 +24,7 @@ from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import drone_ids, fields_provider, scenario_of_episode
 from smog_common.params import declare
-from smog_common.speakers import Speakers
+from smog_common.speakers import Speakers, vehicle
 from smog_common.spin import run
 from smog_msgs.msg import (
     DroneStatus,
@@ -84,14 +84,13 @@ class AssimilatorNode(Node):
         self.background_pub = self.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
-            vehicle = f'/{drone}/drone'  # the simulated drone or the MAVLink bridge
-            obs = self.speakers.allow(f'/{drone}/{topics.OBSERVATION}', vehicle)
-            status = self.speakers.allow(f'/{drone}/{topics.DRONE_STATUS}', vehicle)
-            self.create_subscription(Observation, obs,
-                                     lambda m, d=drone, t=obs: self.on_observation(m, d, t),
-                                     qos.EVENTS)
-            self.create_subscription(DroneStatus, status,
-                                     lambda m, t=status: self.on_status(m, t), qos.STATUS)
+            speaker = vehicle(f'/{drone}')
+            self.create_subscription(Observation, *self.speakers.guard(
+                f'/{drone}/{topics.OBSERVATION}', 'observation',
+                lambda m, d=drone: self.on_observation(m, d), speaker), qos.EVENTS)
+            self.create_subscription(DroneStatus, *self.speakers.guard(
+                f'/{drone}/{topics.DRONE_STATUS}', 'status', self.on_status, speaker),
+                qos.STATUS)
         self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(), z=self.altitude))
         self.create_timer(0.05, self.check_silence)
         self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
@@ -225,15 +224,15 @@ class AssimilatorNode(Node):
         self.started = True
         self.begin()
 
-    def on_status(self, msg: DroneStatus, topic: str):
+    def on_status(self, msg: DroneStatus):
         # A bridge still talks when its vehicle has gone silent: only a live link is news.
-        if msg.link_state != DroneStatus.LINK_OK or not self.speakers.admits(topic, 'status'):
+        if msg.link_state != DroneStatus.LINK_OK:
             return
         self.heard_ids.add(msg.drone_id)
         self.core.heard(msg.drone_id, self._now())
 
-    def on_observation(self, msg: Observation, topic_drone: str, topic: str):
-        if self.finished or not self.speakers.admits(topic, 'observation'):
+    def on_observation(self, msg: Observation, topic_drone: str):
+        if self.finished:
             return
         if msg.drone_id != topic_drone:
             self.refusals.refuse('invalid', 'observation',

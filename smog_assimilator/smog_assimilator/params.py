@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
+from smog_common.speakers import CHECK_DOC
 
 from .schedule import ScheduleConfig
 
@@ -61,9 +62,7 @@ class AssimilatorParams:
     max_ppm_per_m: float = param(100.0, 'readings changing faster than this between a '
                                  "drone's two cells are refused as implausible, ppm/m "
                                  '(0 = no limit; the steepest benchmark plume: 9.9)')
-    check_publishers: bool = param(True, "refuse observations and status while a node other "
-                                   "than the drone's vehicle node publishes on their topic "
-                                   '(smog_common/speakers.py)')
+    check_publishers: bool = param(True, CHECK_DOC)
     journal: str = param('', 'append every accepted observation and decision here (fsync per '
                          'slot); a restarted assimilator rebuilds its state from it ("" = '
                          'none)')

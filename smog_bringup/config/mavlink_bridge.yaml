@@ -19,3 +19,6 @@
     sensor_noise_std: 0.0           # ppm, noise of the field sensor
     seed: 0                         # the mission seed: drone i draws noise stream i of it
     status_period_s: 0.5            # DroneStatus period on <ns>/status
+    resend_s: 1.0                   # s between re-sends of the latest observation until a newer waypoint is flown (at-least-once delivery); 0 = never re-send
+    check_publishers: true          # refuse protocol messages while a node other than their speaker publishes on their topic (smog_common/speakers.py); false for a hand-driven node
+    max_sample_age_s: 1.0           # s: an arrival seen later than this (or while the link is down) is not sensed; the vehicle is sent to the cell again for a fresh position

@@ -18,6 +18,20 @@ from __future__ import annotations
 
 import time
 
+# The speakers, as the mission's launch file names them (a drone's nodes in its namespace).
+ASSIMILATOR = '/assimilator'
+CHECK_DOC = ('refuse protocol messages while a node other than their speaker publishes on '
+             'their topic (smog_common/speakers.py); false for a hand-driven node')
+
+
+def vehicle(namespace: str) -> str:
+    """Drone i's vehicle node: the simulated drone or the MAVLink bridge."""
+    return f"{namespace.rstrip('/')}/drone"
+
+
+def policy(namespace: str) -> str:
+    return f"{namespace.rstrip('/')}/policy"
+
 
 class Speakers:
     def __init__(self, node, refusals, grace_s: float = 1.0, check: bool = True):
@@ -33,6 +47,15 @@ class Speakers:
         resolved = self.node.resolve_topic_name(topic)
         self._allowed[resolved] = frozenset(node_names)
         return resolved
+
+    def guard(self, topic: str, what: str, callback, *node_names: str):
+        """(resolved topic, a subscription callback that hands on only admitted messages)."""
+        resolved = self.allow(topic, *node_names)
+
+        def guarded(msg):
+            if self.admits(resolved, what):
+                callback(msg)
+        return resolved, guarded
 
     def admits(self, topic: str, what: str) -> bool:
         """Whether a message just taken from `topic` may be used (False: refused, counted)."""

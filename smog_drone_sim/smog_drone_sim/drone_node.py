@@ -1,9 +1,11 @@
 """drone: one simulated drone on the slot protocol (thin node over simdrone.SimDrone).
 
 Subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation after flying
-(real time x time_scale; 0 = as fast as possible) and <ns>/status as a heartbeat.
+(real time x time_scale; 0 = as fast as possible), again every resend_s until the next flight
+(resend.Resender), and <ns>/status as a heartbeat.
 """
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -13,12 +15,14 @@ from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
+from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 from .kinematics import flight_position
 from .params import DroneParams
 from .plume import scenario_from
+from .resend import Resender
 from .simdrone import Reading, Rejection, SimDrone
 
 
@@ -42,11 +46,18 @@ class DroneNode(Node):
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
+        self.resend = Resender(p.resend_s, self.obs_pub.publish)
         self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-        self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
-        self.create_subscription(Waypoint, topics.WAYPOINT, self.on_waypoint, qos.EVENTS)
+        speakers = Speakers(self, self.refusals, check=p.check_publishers)
+        self.create_subscription(EpisodeStart, *speakers.guard(
+            topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
+        self.create_subscription(Waypoint, *speakers.guard(
+            topics.WAYPOINT, 'waypoint', self.on_waypoint, policy(self.get_namespace())),
+            qos.EVENTS)
         self.create_timer(p.status_period_s, self.publish_status)
+        if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
+            self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))
         self.get_logger().info(f'{self.drone_id} ready (time_scale {self.time_scale})')
 
     def on_start(self, msg: EpisodeStart):
@@ -54,6 +65,7 @@ class DroneNode(Node):
         out = self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets)
         if isinstance(out, Rejection):
             self.refusals.refuse(out.kind, f'episode start {msg.episode}', out.reason)
+            self.resend.repeat((msg.episode, 0), time.monotonic())
             return
         self.land_flight()
         self.publish_reading(out)
@@ -68,15 +80,20 @@ class DroneNode(Node):
         if msg.drone_id != self.drone_id:
             self.refusals.refuse('invalid', 'waypoint', f'for {msg.drone_id!r}')
             return
-        if self.flight is not None:
-            self.refusals.refuse('busy', 'waypoint', 'still flying the previous waypoint')
-            return
         start = (self.core.last.x, self.core.last.y) if self.core.last else None
-        out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
+        if self.flight is not None:
+            out = self.core.check(msg.episode, msg.step, msg.cell, msg.land) or \
+                Rejection('busy', 'still flying the previous waypoint')
+        else:
+            out = self.core.fly(msg.episode, msg.step, msg.cell, msg.land)
         if isinstance(out, Rejection):
             self.refusals.refuse(out.kind, f'waypoint (episode {msg.episode}, step {msg.step})',
                                  out.reason)
+            # The waypoint of the reading held came again: the policy has had no state since,
+            # so the reading may be lost.
+            self.resend.repeat((msg.episode, msg.step), time.monotonic())
             return
+        self.resend.drop()
         if out.illegal:
             self.refusals.count('illegal')
             self.get_logger().warn(f'step {msg.step}: cell {msg.cell} is not a legal move: landing')
@@ -93,8 +110,9 @@ class DroneNode(Node):
         self.publish_reading(reading)
 
     def publish_reading(self, r: Reading):
-        self.obs_pub.publish(observation_msg(self.drone_id, r, self.altitude,
-                                             self.get_clock().now().to_msg()))
+        # Stamped once, when sensed: a re-send is the same message (resend.py).
+        m = observation_msg(self.drone_id, r, self.altitude, self.get_clock().now().to_msg())
+        self.resend.send((r.episode, r.step), m, time.monotonic())
 
     def publish_status(self):
         now = self.get_clock().now()
@@ -118,7 +136,8 @@ class DroneNode(Node):
             m.battery_remaining = float(last.budget_remaining / self.core.fleet.b_max[0]) \
                 if self.core.fleet.b_max[0] > 0 else 0.0
         self.status_pub.publish(m)
-        self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}', self.refusals.counts,
+        self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}',
+                                              dict(self.refusals.counts, resent=self.resend.resent),
                                               now.to_msg()))
 
 

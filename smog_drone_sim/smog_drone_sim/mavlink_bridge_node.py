@@ -3,9 +3,11 @@ and mavlink_vehicle.MavlinkVehicle).
 
 The same topics as the simulated `drone` node, so the rest of the graph cannot tell them apart:
 subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation once the vehicle
-has reached the cell (from its own reported position) and <ns>/status (link, mode, armed,
-battery, position, seconds since the vehicle's last heartbeat).
+has reached the cell (from its own fresh reported position), again every resend_s until the
+next flight (resend.Resender), and <ns>/status (link, mode, armed, battery, position, seconds
+since the vehicle's last heartbeat).
 """
+import time
 from importlib.metadata import entry_points
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -15,6 +17,7 @@ from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
+from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
@@ -22,6 +25,7 @@ from .bridge import BridgeDrone
 from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
 from .params import BridgeParams
 from .plume import scenario_from
+from .resend import Resender
 from .simdrone import Reading, Rejection
 
 LINK = {'ok': DroneStatus.LINK_OK, 'lost': DroneStatus.LINK_LOST,
@@ -47,7 +51,8 @@ class MavlinkBridgeNode(Node):
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
         scenario = scenario_from(p.scenario)
         self.core = BridgeDrone(self.drone_id, scenario.grid, scenario.truth, p.speed_m_s,
-                                p.sensor_noise_std, p.seed, sensor_source(p.sensor, p))
+                                p.sensor_noise_std, p.seed, sensor_source(p.sensor, p),
+                                p.max_sample_age_s)
         self.vehicle = MavlinkVehicle(VehicleConfig(
             url=p.connection, baud=p.baud, map_origin=p.origin(),
             grid_resolution_m=scenario.grid.resolution, altitude_m=p.altitude_m,
@@ -55,14 +60,20 @@ class MavlinkBridgeNode(Node):
             heartbeat_timeout_s=p.heartbeat_timeout_s, link_policy=p.on_link_return,
             source_system=p.source_system, signing_key=p.signing_key or None,
             install_signing_key=p.install_signing_key), self.get_logger(), self.drone_id)
-        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'link_losses'))
+        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'link_losses',
+                                                     'stale_sample', 'no_position', 'off_map'))
         self.goal = 0  # the vehicle's goal id of the pending order
         self.link, self.recoveries, self.failure = 'never', 0, ''
         self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
+        self.resend = Resender(p.resend_s, self.obs_pub.publish)
         self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-        self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
-        self.create_subscription(Waypoint, topics.WAYPOINT, self.on_waypoint, qos.EVENTS)
+        speakers = Speakers(self, self.refusals, check=p.check_publishers)
+        self.create_subscription(EpisodeStart, *speakers.guard(
+            topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
+        self.create_subscription(Waypoint, *speakers.guard(
+            topics.WAYPOINT, 'waypoint', self.on_waypoint, policy(self.get_namespace())),
+            qos.EVENTS)
         self.create_timer(0.05, self.poll)
         self.create_timer(p.status_period_s, self.publish_status)
         self.vehicle.start()
@@ -70,17 +81,20 @@ class MavlinkBridgeNode(Node):
 
     def on_start(self, msg: EpisodeStart):
         self.execute(self.core.start(msg.episode, msg.drone_ids, msg.start_cells, msg.budgets),
-                     f'episode start {msg.episode}')
+                     f'episode start {msg.episode}', (msg.episode, 0))
 
     def on_waypoint(self, msg: Waypoint):
         if msg.drone_id != self.drone_id:
             return self.refusals.refuse('invalid', 'waypoint', f'for {msg.drone_id!r}')
         self.execute(self.core.waypoint(msg.episode, msg.step, msg.cell, msg.land),
-                     f'waypoint (episode {msg.episode}, step {msg.step})')
+                     f'waypoint (episode {msg.episode}, step {msg.step})', (msg.episode, msg.step))
 
-    def execute(self, order, what: str):
+    def execute(self, order, what: str, key):
         if isinstance(order, Rejection):
-            return self.refusals.refuse(order.kind, what, order.reason)
+            self.refusals.refuse(order.kind, what, order.reason)
+            # The request of a reading already sent came again: it may have been lost.
+            return self.resend.repeat(key, time.monotonic())
+        self.resend.drop()
         if order.illegal:
             self.refusals.count('illegal')
             self.get_logger().warn(f'step {order.step}: not a legal move: landing')
@@ -114,17 +128,21 @@ class MavlinkBridgeNode(Node):
         self.failure = s.error
         pending = self.core.pending
         if pending is not None and s.arrival is not None and s.arrival.goal == self.goal:
-            try:
-                self.publish(self.core.arrived(s.arrival.position, s.arrival.leg_m),
-                             s.arrival.position)
-            except ValueError as e:  # reported off the map: no reading is better than a wrong one
-                self.core.pending = None
-                self.get_logger().error(f'step {pending.step}: {e}')
+            r = self.core.arrived(s.arrival.position, s.arrival.leg_m,
+                                  time.monotonic() - s.arrival.time, s.link == 'ok')
+            if isinstance(r, Reading):
+                self.publish(r, s.arrival.position)
+            else:
+                self.refusals.refuse(r.kind, 'arrival', r.reason)
+                if self.core.pending is not None:  # for a fresh position where it is
+                    self.goal = self.vehicle.goto_cell(self.core.grid, pending.cell)
+        self.resend.tick(time.monotonic())
 
     def publish(self, r: Reading, position):
         """r, sensed at the vehicle's reported `position` (its height is the reading's z)."""
-        self.obs_pub.publish(observation_msg(self.drone_id, r, position[2],
-                                             self.get_clock().now().to_msg()))
+        # Stamped once, when sensed: a re-send is the same message (resend.py).
+        m = observation_msg(self.drone_id, r, position[2], self.get_clock().now().to_msg())
+        self.resend.send((r.episode, r.step), m, time.monotonic())
 
     def publish_status(self):
         s = self.vehicle.state
@@ -141,8 +159,8 @@ class MavlinkBridgeNode(Node):
         m.header.stamp, m.header.frame_id = now, 'map'
         m.position.x, m.position.y, m.position.z = (float(v) for v in s.position)
         self.status_pub.publish(m)
-        c = dict(self.refusals.counts, phase=s.phase, link=s.link, recovery=s.recovery,
-                 link_returns=s.recoveries)
+        c = dict(self.refusals.counts, resent=self.resend.resent, phase=s.phase, link=s.link,
+                 recovery=s.recovery, link_returns=s.recoveries)
         level = 0 if s.link == 'ok' and not s.error else 2
         self.diag_pub.publish(diagnostics_msg(f'mavlink_bridge {self.drone_id}', c, now,
                                               s.error or s.phase, level))

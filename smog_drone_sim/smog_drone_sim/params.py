@@ -1,12 +1,52 @@
-"""The simulated drone node's parameters (declared from here; see smog_common.params)."""
+"""The drone and mavlink_bridge nodes' parameters (declared from here; see smog_common.params),
+each refused at start with its name when out of range."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
+from smog_common.speakers import CHECK_DOC
 
 _M = MissionConfig()
+# pymavlink's URL schemes (mavutil.mavlink_connection): those with a HOST:PORT, and the rest.
+_NET_SCHEMES = ('tcp', 'tcpin', 'udp', 'udpin', 'udpout', 'udpbcast')
+_OTHER_SCHEMES = ('mcast', 'uds', 'unix', 'ws', 'wss', 'wsserver', 'csv')
+RESEND_DOC = ('s between re-sends of the latest observation until a newer waypoint is flown '
+              '(at-least-once delivery); 0 = never re-send')
+
+
+def _require(spec, at_least_0=(), above_0=()) -> None:
+    """Every real-valued parameter of `spec` is finite (inf or NaN would fail later, in a timer
+    or a message, far from its cause), those named in at_least_0 >= 0, in above_0 > 0: each
+    refused here by its parameter's name, before a core refuses it by its own."""
+    for f in fields(spec):
+        v = getattr(spec, f.name)
+        if any(isinstance(x, float) and not math.isfinite(x)
+               for x in (v if isinstance(v, tuple) else (v,))):
+            raise ValueError(f'{f.name} must be finite, got {v!r}')
+    for names, rule, ok in ((at_least_0, '>= 0', lambda v: v >= 0),
+                            (above_0, '> 0', lambda v: v > 0)):
+        for name in names:
+            if not ok(getattr(spec, name)):
+                raise ValueError(f'{name} must be {rule}, got {getattr(spec, name)!r}')
+
+
+def _check_connection(url: str) -> None:
+    """A malformed URL is refused at start, not on the vehicle's I/O thread; a device path
+    (serial, log file) is taken as it is: a USB adapter may appear later."""
+    scheme, sep, rest = url.partition(':')
+    if not sep or url.startswith(('/', '.')):
+        return
+    if scheme in _NET_SCHEMES:
+        port = rest.rpartition(':')[2]
+        if port.isdigit() and 0 < int(port) < 65536:
+            return
+        raise ValueError(f'connection {url!r}: expected {scheme}:HOST:PORT')
+    if scheme not in _OTHER_SCHEMES:
+        raise ValueError(f'connection {url!r}: unknown scheme {scheme!r} (use one of '
+                         f'{", ".join(_NET_SCHEMES + _OTHER_SCHEMES)}, or a device path)')
 
 
 @dataclass(frozen=True)
@@ -27,11 +67,13 @@ class DroneParams:
     seed: int = param(_M.seed, 'the mission seed: drone i draws noise stream i of it')
     altitude_m: float = param(2.0, 'sensing height reported in positions (FFT07 detectors: 2 m)')
     status_period_s: float = param(0.5, 'heartbeat period on <ns>/status')
+    resend_s: float = param(1.0, RESEND_DOC)
+    check_publishers: bool = param(True, CHECK_DOC)
 
     def __post_init__(self):
-        if not (self.time_scale >= 0 and self.status_period_s > 0):
-            raise ValueError(f'need time_scale >= 0 and status_period_s > 0, got '
-                             f'{self.time_scale} and {self.status_period_s}')
+        _require(self, at_least_0=('switch_episode', 'hover_s', 'time_scale', 'sensor_noise_std',
+                                   'seed', 'altitude_m', 'resend_s'),
+                 above_0=('speed', 'status_period_s'))
 
 
 @dataclass(frozen=True)
@@ -64,14 +106,30 @@ class BridgeParams:
     sensor_noise_std: float = param(_M.sensor_noise, 'ppm, noise of the field sensor')
     seed: int = param(_M.seed, 'the mission seed: drone i draws noise stream i of it')
     status_period_s: float = param(0.5, 'DroneStatus period on <ns>/status')
+    resend_s: float = param(1.0, RESEND_DOC)
+    check_publishers: bool = param(True, CHECK_DOC)
+    max_sample_age_s: float = param(1.0, 's: an arrival seen later than this (or while the '
+                                    'link is down) is not sensed; the vehicle is sent to the '
+                                    'cell again for a fresh position')
 
     def __post_init__(self):
+        _require(self, at_least_0=('sensor_noise_std', 'seed', 'resend_s'),
+                 above_0=('baud', 'altitude_m', 'speed_m_s', 'arrival_radius_m',
+                          'heartbeat_timeout_s', 'status_period_s', 'max_sample_age_s'))
+        if not 1 <= self.source_system <= 255:
+            raise ValueError(f'source_system must be a MAVLink system id 1..255, got '
+                             f'{self.source_system!r}')
         if self.on_link_return not in ('resume', 'land'):
             raise ValueError(f'on_link_return must be resume or land, got '
                              f'{self.on_link_return!r}')
         if len(self.map_origin) not in (1, 3):
             raise ValueError(f'map_origin must be [lat, lon, alt] or [0.0], got '
                              f'{list(self.map_origin)}')
+        if len(self.map_origin) == 3 and not (abs(self.map_origin[0]) <= 90
+                                              and abs(self.map_origin[1]) <= 180):
+            raise ValueError(f'map_origin needs latitude in [-90, 90] and longitude in '
+                             f'[-180, 180] degrees, got {list(self.map_origin)}')
+        _check_connection(self.connection)
 
     def origin(self) -> tuple | None:
         return tuple(float(v) for v in self.map_origin) if len(self.map_origin) == 3 else None

@@ -33,10 +33,18 @@ class Reading:
 
 @dataclass(frozen=True)
 class Rejection:
-    """A waypoint the drone did not fly, and why (logged and counted by the node)."""
+    """A waypoint the drone did not fly, or an arrival the bridge did not sense, and why
+    (logged and counted by the node)."""
 
-    kind: str  # 'duplicate', 'stale', 'future', 'not_started', 'landed', 'invalid', 'busy'
+    # 'duplicate', 'stale', 'future', 'not_started', 'landed', 'invalid', 'busy'; arrivals:
+    # 'stale_sample', 'no_position', 'off_map' (bridge.BridgeDrone.arrived)
+    kind: str
     reason: str
+
+
+def _order(cell: int, land: bool):
+    """A waypoint's content, for telling an exact repeat from another waypoint of its key."""
+    return 'land' if land else int(cell)
 
 
 class SimDrone:
@@ -52,6 +60,8 @@ class SimDrone:
         self.fleet: Fleet | None = None
         self.episode = -1
         self.step = -1
+        self.plan = None   # (drone_ids, start_cells, budgets) of the episode
+        self.order = None  # the waypoint flown at the current step (_order); None at step 0
         self.last: Reading | None = None
 
     def start(self, episode: int, drone_ids, start_cells, budgets) -> Reading | Rejection:
@@ -59,9 +69,13 @@ class SimDrone:
         ids = list(drone_ids)
         if self.drone_id not in ids:
             return Rejection('invalid', f'{self.drone_id} is not in episode {episode}: {ids}')
-        if episode <= self.episode:
-            return Rejection('duplicate' if episode == self.episode else 'stale',
-                             f'episode {episode} already started (current {self.episode})')
+        plan = (tuple(ids), tuple(int(c) for c in start_cells), tuple(float(b) for b in budgets))
+        if episode < self.episode:
+            return Rejection('stale', f'episode {episode} already over (current {self.episode})')
+        if episode == self.episode:
+            if plan == self.plan:
+                return Rejection('duplicate', f'episode {episode} already started')
+            return Rejection('invalid', f'episode {episode} already started with another plan')
         i = ids.index(self.drone_id)
         if not len(ids) == len(start_cells) == len(budgets):
             return Rejection('invalid', f'episode {episode}: {len(ids)} drones, '
@@ -73,31 +87,43 @@ class SimDrone:
             fleet.reset([start_cells[i]])
         except (ValueError, TypeError) as e:
             return Rejection('invalid', f'episode {episode}: {e}')
-        self.fleet = fleet
+        self.fleet, self.plan, self.order = fleet, plan, None
         seeds = drone_sensor_seeds(self.seed, len(ids), episode)
         self.sensor = Sensor(self.truth, self.noise_std, seeds[i])
         self.episode, self.step = episode, 0
         return self._report(moved=True, flight_s=0.0)
 
-    def fly(self, episode: int, step: int, cell: int, land: bool) -> Reading | Rejection:
-        """Fly waypoint (episode, step): move at speed V, hover, sense; or land."""
+    def check(self, episode: int, step: int, cell: int, land: bool) -> Rejection | None:
+        """Why waypoint (episode, step) cannot be flown now, or None if it can."""
         if self.fleet is None:
             return Rejection('not_started', 'no episode started yet')
         if episode != self.episode:
             kind = 'stale' if episode < self.episode else 'future'
             return Rejection(kind, f'waypoint for episode {episode}, flying episode {self.episode}')
         if step == self.step:
-            return Rejection('duplicate', f'step {step} already flown')
+            if self.order is None:
+                return Rejection('invalid', f'step {step} is the episode start, not a waypoint')
+            if self.order == _order(cell, land):
+                return Rejection('duplicate', f'step {step} already flown')
+            # A refused waypoint never displaces the one flown with its key.
+            return Rejection('invalid', f'step {step} already flown to another waypoint')
         if step != self.step + 1:
             kind = 'stale' if step < self.step else 'future'
             return Rejection(kind, f'waypoint for step {step}, next step is {self.step + 1}')
         if self.fleet.landed[0]:
             return Rejection('landed', f'landed at step {self.last.step}')
+        return None
+
+    def fly(self, episode: int, step: int, cell: int, land: bool) -> Reading | Rejection:
+        """Fly waypoint (episode, step): move at speed V, hover, sense; or land."""
+        refused = self.check(episode, step, cell, land)
+        if refused is not None:
+            return refused
         # An impossible move lands the drone, as the env treats illegal actions and the budget
         # rule treats unaffordable ones: the slot protocol goes on, the mistake is reported.
         illegal = not land and not (0 <= cell < self.grid.n and cell != self.fleet.cells[0])
         res = self.fleet.step([LAND if land or illegal else int(cell)])
-        self.step = step
+        self.step, self.order = step, _order(cell, land)
         return self._report(moved=bool(res.moved[0]), flight_s=res.slot_duration,
                             illegal=illegal)
 

@@ -8,9 +8,11 @@ from smog_common.grid import Grid
 from smog_drone_sim import sitl
 from smog_drone_sim.bridge import BridgeDrone, Order
 from smog_drone_sim.geo import geodetic_to_enu
+from smog_drone_sim.simdrone import Rejection
 
 GRID = Grid()
 TRUTH = np.arange(GRID.n, dtype=np.float64)
+FRESH = {'age_s': 0.05, 'link_ok': True}
 
 
 def _started(budget=120.0):
@@ -23,10 +25,10 @@ def _started(budget=120.0):
 def test_readings_come_from_the_reported_position_and_the_flown_distance():
     d = _started()
     # Start cell: the flight there is free; the field is read where the vehicle is (cell 1).
-    r0 = d.arrived((76.0, 24.0, 10.0), leg_m=300.0)
+    r0 = d.arrived((76.0, 24.0, 10.0), leg_m=300.0, **FRESH)
     assert (r0.step, r0.cell, r0.ppm, r0.budget_remaining) == (0, 1, 1.0, 120.0)
     assert d.waypoint(0, 1, 11, False) == Order(0, 1, 11, False)
-    r1 = d.arrived((74.5, 76.2, 10.0), leg_m=53.0)  # a little more than the 50 m planned
+    r1 = d.arrived((74.5, 76.2, 10.0), leg_m=53.0, **FRESH)  # a little more than the 50 m planned
     assert (r1.cell, r1.ppm, r1.x, r1.y) == (11, 11.0, 74.5, 76.2)
     assert r1.budget_remaining == pytest.approx(67.0)
     # 67 m left pays one 50 m move, not the 70.7 m diagonal: the budget rule lands it.
@@ -39,21 +41,68 @@ def test_readings_come_from_the_reported_position_and_the_flown_distance():
 def test_orders_are_keyed_and_refused_like_the_simulated_drone():
     d = _started()
     assert d.waypoint(0, 1, 11, False).kind == 'busy'  # still flying to the start
-    d.arrived((75.0, 25.0, 10.0), 0.0)
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
     assert d.waypoint(0, 2, 11, False).kind == 'future'
     assert d.waypoint(1, 1, 11, False).kind == 'future'
     d.waypoint(0, 1, 11, False)
     assert d.waypoint(0, 1, 11, False).kind == 'duplicate'  # a replay while flying it
-    d.arrived((75.0, 75.0, 10.0), 50.0)
+    d.arrived((75.0, 75.0, 10.0), 50.0, **FRESH)
     assert d.waypoint(0, 1, 11, False).kind == 'duplicate'
     illegal = d.waypoint(0, 2, 11, False)  # its own cell: not a move
     assert illegal.land and illegal.illegal
 
 
-def test_an_off_map_position_is_an_error_not_a_reading():
+@pytest.mark.parametrize('cell, land', [(0, True), (1, False), (100, False), (-1, False)])
+def test_forged_and_illegal_waypoints_land_and_report_nothing_sensed(cell, land):
     d = _started()
-    with pytest.raises(ValueError):
-        d.arrived((-500.0, 25.0, 10.0), 0.0)
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
+    order = d.waypoint(0, 1, cell, land)  # a forged land, its own cell, off the grid
+    assert order.land and order.illegal == (not land) and d.pending is None
+    r = d.landed_reading(order, (75.0, 25.0, 10.0))
+    assert r.landed and math.isnan(r.ppm) and (r.cell, r.budget_remaining) == (1, 120.0)
+    assert d.waypoint(0, 1, 11, False).kind == 'invalid'  # the real one comes: no displacing
+    assert d.waypoint(0, 1, cell, land).kind == 'duplicate'
+    assert d.plan.last is r
+    unknown = d.landed_reading(d.force_land() or order, (math.nan,) * 3)
+    assert unknown.landed and math.isnan(unknown.x) and unknown.cell == 1
+
+
+def test_waypoints_while_flying_are_judged_by_their_key():
+    d = _started()
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
+    d.waypoint(0, 1, 11, False)
+    assert d.waypoint(0, 1, 11, False).kind == 'duplicate'
+    assert d.waypoint(0, 1, 12, False).kind == 'invalid'  # its key is taken: not displaced
+    assert d.waypoint(0, 0, 11, False).kind == 'stale'
+    assert d.waypoint(0, 2, 12, False).kind == 'busy'
+    assert d.pending == Order(0, 1, 11, False)
+
+
+def test_an_off_map_position_is_refused_not_a_reading():
+    d = _started()
+    r = d.arrived((-500.0, 25.0, 10.0), 0.0, **FRESH)
+    assert isinstance(r, Rejection) and r.kind == 'off_map' and d.pending is None
+
+
+@pytest.mark.parametrize('position, age_s, link_ok, kind', [
+    ((math.nan, 25.0, 10.0), 0.05, True, 'no_position'),
+    ((75.0, 25.0, math.inf), 0.05, True, 'no_position'),
+    ((75.0, 25.0, 10.0), 1.5, True, 'stale_sample'),
+    ((75.0, 25.0, 10.0), 0.05, False, 'stale_sample'),
+])
+def test_no_reading_without_a_fresh_position_and_the_distance_is_paid_later(
+        position, age_s, link_ok, kind):
+    d = _started()
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
+    order = d.waypoint(0, 1, 11, False)
+    r = d.arrived(position, 52.0, age_s, link_ok)
+    assert isinstance(r, Rejection) and r.kind == kind, r
+    assert d.pending == order  # to be flown again for a fresh position
+    assert d.waypoint(0, 1, 11, False).kind == 'duplicate'
+    assert d.waypoint(0, 2, 12, False).kind == 'busy'
+    r = d.arrived((75.5, 75.0, 10.0), 0.5, **FRESH)  # the second arrival, where it hovers
+    assert (r.step, r.cell, r.ppm) == (1, 11, 11.0)
+    assert r.budget_remaining == pytest.approx(120.0 - 52.5)  # both legs paid
 
 
 def test_sitl_home_is_the_centre_of_its_cell_and_the_command_line(tmp_path):
@@ -83,7 +132,7 @@ def test_sitl_binary_is_a_setting_with_a_clear_error(tmp_path, monkeypatch):
 
 def test_landing_on_link_return_sticks_for_the_episode():
     d = _started()
-    d.arrived((75.0, 25.0, 10.0), 0.0)
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
     d.waypoint(0, 1, 11, False)
     order = d.force_land()  # the pending flight becomes a landing
     assert order == Order(0, 1, 11, True)
@@ -96,7 +145,7 @@ def test_landing_on_link_return_sticks_for_the_episode():
 
 def test_a_grounded_drone_answers_waypoints_with_landing():
     d = _started()
-    d.arrived((75.0, 25.0, 10.0), 0.0)
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
     d.force_land()
     order = d.waypoint(0, 1, 11, False)
     assert order.land and order.step == 1
