@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smog_common.diagnostics import Verdict
 from smog_common.grid import Grid
 from smog_common.mission import random_start_cells
 
@@ -55,16 +56,6 @@ class ObservationIn:
     ppm: float
     budget_remaining: float
     landed: bool
-
-
-@dataclass(frozen=True)
-class Verdict:
-    kind: str  # 'accepted', 'duplicate', 'stale', 'future', 'unknown', 'invalid', 'implausible'
-    reason: str = ''
-
-    @property
-    def accepted(self) -> bool:
-        return self.kind == 'accepted'
 
 
 @dataclass(frozen=True)

@@ -35,12 +35,17 @@ def map_grid(msg: PollutionMap) -> Grid:
                 (float(msg.origin.x), float(msg.origin.y)))
 
 
-def map_values(msg: PollutionMap) -> np.ndarray:
-    """(width * height,) float64 values of a map, with a clear error on a ragged message."""
+def map_values(msg: PollutionMap, max_cells: int | None = None) -> np.ndarray:
+    """(width * height,) float64 values of a map; ValueError for a ragged map or one of more
+    than max_cells cells, checked before anything is converted."""
+    cells, size = msg.width * msg.height, len(msg.data)
+    if size != cells:
+        raise ValueError(f'map has {size} values for {msg.width} x {msg.height} cells')
+    if max_cells is not None and cells > max_cells:
+        raise ValueError(f'map of {msg.width} x {msg.height} cells, more than the '
+                         f'{max_cells} allowed')
     v = np.frombuffer(msg.data, dtype=np.float32) if isinstance(msg.data, array.array) \
         else np.asarray(msg.data, dtype=np.float32)
-    if v.size != msg.width * msg.height:
-        raise ValueError(f'map has {v.size} values for {msg.width} x {msg.height} cells')
     return v.astype(np.float64)
 
 

@@ -6,6 +6,19 @@ a duplicate is routine and logged at debug, anything else is a warning a person 
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A core's judgement of one message: 'accepted', or the kind of refusal and why."""
+
+    kind: str
+    reason: str = ''
+
+    @property
+    def accepted(self) -> bool:
+        return self.kind == 'accepted'
 
 
 class Refusals:

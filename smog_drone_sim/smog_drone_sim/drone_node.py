@@ -15,6 +15,7 @@ from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
+from smog_common.resend import Resender
 from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
@@ -22,7 +23,6 @@ from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 from .kinematics import flight_position
 from .params import DroneParams
 from .plume import scenario_from
-from .resend import Resender
 from .simdrone import Reading, Rejection, SimDrone
 
 

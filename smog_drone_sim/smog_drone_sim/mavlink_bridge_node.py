@@ -17,6 +17,7 @@ from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
+from smog_common.resend import Resender
 from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
@@ -25,7 +26,6 @@ from .bridge import BridgeDrone
 from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
 from .params import BridgeParams
 from .plume import scenario_from
-from .resend import Resender
 from .simdrone import Reading, Rejection
 
 LINK = {'ok': DroneStatus.LINK_OK, 'lost': DroneStatus.LINK_LOST,

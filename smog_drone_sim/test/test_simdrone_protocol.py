@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from smog_common.grid import Grid
-from smog_drone_sim.resend import Resender
+from smog_common.resend import Resender
 from smog_drone_sim.simdrone import Reading, Rejection, SimDrone
 
 GRID = Grid(10, 10, 50.0)

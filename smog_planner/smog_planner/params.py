@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
+from smog_common.speakers import CHECK_DOC
 
 _M = MissionConfig()
 
@@ -44,6 +45,11 @@ class PolicyParams:
     bias: str = param(_M.bias, "train: the assimilator's bias (the support of the atoms)")
     scheme: str = param(_M.scheme, "train: the assimilator's reward scheme (the support)")
     threads: int = param(1, 'train: torch intra-op threads')
+    check_publishers: bool = param(True, CHECK_DOC)
+    resend_s: float = param(1.0, 's between re-sends of the latest waypoint until a newer '
+                            'state is accepted (at-least-once delivery); 0 = never re-send')
+    max_cells: int = param(1_000_000, 'the largest map accepted before the grid is known (a '
+                           'bigger message is refused unread); then the grid bounds them')
 
     def mission(self, n_drones: int) -> MissionConfig:
         return MissionConfig(n_drones=n_drones, budgets=self.budget, alpha=self.alpha,

@@ -2,9 +2,11 @@
 
 Subscribes /smog/global_state (and /smog/background for the greedy_variance policies);
 answers each state (episode e, step t) in which its drone is active with <ns>/waypoint
-(e, t + 1). Every policy computes the team's joint action deterministically from the shared
-state and keeps its own entry, so independent nodes agree (e.g. random navigation never
-sends two drones to one cell).
+(e, t + 1), and sends it again every resend_s until a newer state is accepted. Every policy
+computes the team's joint action deterministically from the shared state and keeps its own
+entry, so independent nodes agree (e.g. random navigation never sends two drones to one cell).
+States and maps pass state_gate.py first, taken serialized: one too big for the grid is
+refused before it is read.
 
 mode train: the drone's own C51 learner learns online (online.py) from the states, its entry
 of /smog/rewards and /smog/episode_start (evaluation episodes are flown greedily); publishes
@@ -12,16 +14,21 @@ of /smog/rewards and /smog/episode_start (evaluation episodes are flown greedily
 """
 import dataclasses
 import json
+import math
 import os
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from smog_common import qos, topics
-from smog_common.convert import drone_id_from_namespace, map_grid, map_values
+from smog_common.convert import drone_id_from_namespace, map_grid, map_values, xy
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
+from smog_common.resend import Resender
+from smog_common.speakers import ASSIMILATOR, Speakers
 from smog_common.spin import run
 from smog_msgs.msg import (
     EpisodeStart,
@@ -35,6 +42,9 @@ from smog_msgs.msg import (
 from .observation import obs_dim
 from .params import PolicyParams
 from .policies import make_policy, view_from_state, view_observations
+from .state_gate import StateGate, StateIn
+
+REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible', 'oversize')
 
 
 class PolicyNode(Node):
@@ -44,23 +54,30 @@ class PolicyNode(Node):
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
         self.mode, self.params = p.mode, p
         self.training = self.mode == 'train'
-        # Online training builds its learner at the first state (it needs the fleet's size
-        # and the background for the atoms' support).
-        self.policy = _NeedsBackground() if self.training else \
-            make_policy(self.mode, **p.policy_kwargs())
+        # Online training builds its learner at the first state with the background (it
+        # needs the fleet's size and x_b for the atoms' support).
+        self.policy = None if self.training else make_policy(self.mode, **p.policy_kwargs())
         self.online = None
         self.pairing = None
-        self.x_b = None
-        self.waiting = None  # a state that arrived before the background greedy_variance needs
-        self.episode = -1
-        self.observed: dict[int, np.ndarray] = {}
-        self.answered = set()
-        self.refusals = Refusals(self.get_logger())
+        self.gate = StateGate(self.drone_id, p.max_cells)
+        # The newest accepted state and its observed cells, while the background that
+        # greedy_variance needs has not come.
+        self.waiting = None
+        self.refusals = Refusals(self.get_logger(), REFUSED)
         self.pub = self.create_publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
+        self.resend = Resender(p.resend_s, self.pub.publish)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_timer(1.0, self.publish_diagnostics)
-        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS)
-        self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background, qos.LATEST)
+        if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
+            self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))
+        self.speakers = Speakers(self, self.refusals, check=p.check_publishers)
+        # Serialized (raw): the size is checked before anything is allocated for the content.
+        self.create_subscription(GlobalState, *self.speakers.guard(
+            topics.GLOBAL_STATE, 'global state', self.on_state, ASSIMILATOR), qos.EVENTS,
+            raw=True)
+        self.create_subscription(PollutionMap, *self.speakers.guard(
+            topics.BACKGROUND, 'background map', self.on_background, ASSIMILATOR),
+            qos.LATEST, raw=True)
         if self.training:
             # torch, its optimisers (torch._dynamo, on first use) and TensorBoard take seconds
             # to load: now, while the fleet gathers, not in the first slot.
@@ -70,68 +87,101 @@ class PolicyNode(Node):
             from .online import SlotPairing
             torch.optim.Adam([torch.zeros(1, requires_grad=True)])
             self.pairing = SlotPairing()
-            self.create_subscription(RewardSplit, topics.REWARDS, self.on_rewards, qos.EVENTS)
-            self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start,
-                                     qos.LATEST)
+            self.create_subscription(RewardSplit, *self.speakers.guard(
+                topics.REWARDS, 'reward split', self.on_rewards, ASSIMILATOR), qos.EVENTS)
+            self.create_subscription(EpisodeStart, *self.speakers.guard(
+                topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
             self.status_pub = self.create_publisher(LearnerStatus, topics.LEARNER, qos.STATUS)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
-    def on_background(self, msg: PollutionMap):
+    @property
+    def x_b(self):
+        return self.gate.background
+
+    def _read(self, raw: bytes, kind, maps: int, what: str):
+        """The message of `raw` bytes (maps: how many maps it carries), or None, refused."""
+        limit = self.gate.max_bytes(maps)
+        if len(raw) > limit:
+            self.refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the {limit} '
+                                 f'of {maps} map(s) of {self.gate.max_cells_now} cells')
+            return None
         try:
-            self.x_b = map_values(msg)
+            return deserialize_message(raw, kind)
+        except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
+            self.refusals.refuse('invalid', what, str(e))
+            return None
+
+    def on_background(self, raw: bytes):
+        msg = self._read(raw, PollutionMap, 1, 'background map')
+        if msg is None:
+            return
+        try:
+            grid, values = map_grid(msg), map_values(msg, self.gate.max_cells_now)
         except ValueError as e:
-            self.refusals.refuse('invalid', 'background map', str(e))
-            return
+            return self.refusals.refuse('invalid', 'background map', str(e))
+        v = self.gate.judge_background(grid, values)
+        if not v.accepted:
+            return self.refusals.refuse(v.kind, 'background map', v.reason)
+        self.gate.admit_background(grid, values)
         if self.waiting is not None:
-            self.on_state(self.waiting)
-
-    def _refuse(self, kind: str, reason: str):
-        self.refusals.refuse(kind, 'global state', reason)
-
-    def on_state(self, s: GlobalState):
-        if self.policy.needs_background and self.x_b is None:
-            self.waiting = s
-            return
-        self.waiting = None
-        if s.episode < self.episode:
-            return self._refuse('stale', f'episode {s.episode}, flying episode {self.episode}')
-        if (s.episode, s.step) in self.answered:
-            return self._refuse('duplicate', f'episode {s.episode} step {s.step}')
-        try:
-            self.answer(s)
-        except (ValueError, IndexError) as e:  # a malformed state: refuse it, never crash
-            self._refuse('invalid', f'episode {s.episode} step {s.step}: {e}')
-
-    def answer(self, s: GlobalState):
-        if s.episode != self.episode:
-            self.episode, self.observed, self.answered = s.episode, {}, set()
-        grid = map_grid(s.analysis)
-        cells = grid.cell_of(np.array([p.x for p in s.positions]),
-                             np.array([p.y for p in s.positions]))
-        active = np.array(s.active, dtype=bool)
-        if self.drone_id not in s.drone_ids:
-            raise ValueError(f'{self.drone_id} is not in the global state {list(s.drone_ids)}')
-        i = list(s.drone_ids).index(self.drone_id)
-        view = view_from_state(grid, s.episode, s.step, cells, np.array(s.budgets), active,
-                               map_values(s.analysis), map_values(s.variance), x_b=self.x_b,
-                               observed_cells=np.concatenate(
-                                   [self.observed.get(t, []) for t in sorted(self.observed)]
-                                   + [cells[active]]).astype(np.int64))
-        # Who sensed at step t: the drones still active in state t (landing senses nothing).
-        self.observed.setdefault(s.step, cells[active])
-        self.answered.add((s.episode, s.step))
+            s, observed = self.waiting
+            self.waiting = None
+            self.answer(s, observed)
         if self.training:
-            return self.queue(s, grid, view, i)
-        if s.done or not active[i]:
-            return
-        self.fly(s, int(self.policy.joint_actions(view)[i]), grid)
+            self.advance()
 
-    def fly(self, s: GlobalState, a: int, grid):
-        land = a == grid.n
+    def on_state(self, raw: bytes):
+        m = self._read(raw, GlobalState, 2, 'global state')
+        if m is None:
+            return
+        try:
+            cells = self.gate.max_cells_now
+            s = StateIn(int(m.episode), int(m.step), tuple(m.drone_ids), xy(m.positions),
+                        np.asarray(m.budgets, np.float64), np.asarray(m.active, bool),
+                        map_grid(m.analysis), map_grid(m.variance),
+                        map_values(m.analysis, cells), map_values(m.variance, cells),
+                        bool(m.done))
+        except ValueError as e:
+            return self.refusals.refuse('invalid', 'global state',
+                                        f'episode {m.episode} step {m.step}: {e}')
+        v = self.gate.judge(s)
+        if not v.accepted:
+            self.refusals.refuse(v.kind, 'global state', v.reason)
+            if v.kind == 'duplicate':  # the state again: our waypoint may have been lost
+                self.resend.repeat((s.episode, s.step + 1), time.monotonic())
+            return
+        observed = self.gate.admit(s)
+        self.resend.drop()
+        if self.training:
+            self.pairing.state(s.episode, s.step, (s, observed))
+            return self.advance()
+        if self.policy.needs_background and self.x_b is None:
+            self.waiting = (s, observed)
+            return
+        self.answer(s, observed)
+
+    def view(self, s: StateIn, observed):
+        return view_from_state(s.grid, s.episode, s.step, s.cells, s.budgets, s.active, s.x_a,
+                               s.variance, x_b=self.x_b, observed_cells=observed)
+
+    def answer(self, s: StateIn, observed):
+        i = s.drone_ids.index(self.drone_id)
+        if s.done or not s.active[i]:
+            return
+        try:
+            a = int(self.policy.joint_actions(self.view(s, observed))[i])
+        except ValueError as e:  # a good state this policy cannot plan (its grid, its fleet)
+            return self.refusals.refuse('unanswerable', 'global state',
+                                        f'episode {s.episode} step {s.step}: {e}')
+        self.fly(s, a)
+
+    def fly(self, s: StateIn, a: int):
+        land = a == s.grid.n
         w = Waypoint(drone_id=self.drone_id, episode=s.episode, step=s.step + 1,
                      cell=0 if land else a, land=land)
         w.header.stamp, w.header.frame_id = self.get_clock().now().to_msg(), 'map'
-        self.pub.publish(w)
+        # Stamped once: a re-send is the same message, a duplicate to the drone.
+        self.resend.send((w.episode, w.step), w, time.monotonic())
 
     # ------------------------------------------------------------ online training
     def on_rewards(self, m: RewardSplit):
@@ -139,32 +189,35 @@ class PolicyNode(Node):
             return self.refusals.refuse('invalid', 'reward split', f'{len(m.rewards)} rewards '
                                         f'for {len(m.drone_ids)} drones')
         if self.drone_id in m.drone_ids:
-            self.pairing.reward(m.episode, m.step,
-                                m.rewards[list(m.drone_ids).index(self.drone_id)])
+            r = m.rewards[list(m.drone_ids).index(self.drone_id)]
+            if not math.isfinite(r):
+                return self.refusals.refuse('invalid', 'reward split', f'episode {m.episode} '
+                                            f'step {m.step}: reward {r!r}')
+            self.pairing.reward(m.episode, m.step, r)
             self.advance()
 
     def on_start(self, m: EpisodeStart):
         self.pairing.start(m.episode, m.evaluation)
         self.advance()
 
-    def queue(self, s: GlobalState, grid, view, i: int):
-        self.pairing.state(s.episode, s.step, (s, grid, view, i))
-        self.advance()
-
     def advance(self):
-        for e, t, evaluation, reward, (s, grid, view, i) in self.pairing.ready():
+        if self.online is None and self.x_b is None:
+            return  # the learner's support needs the background
+        for e, t, evaluation, reward, (s, observed) in self.pairing.ready():
+            view, i = self.view(s, observed), s.drone_ids.index(self.drone_id)
             if self.online is None:
-                self.online = self.make_learner(view, grid, i)
+                self.online = self.make_learner(view, s.grid, i)
             a = self.online.slot(e, t, evaluation, view_observations(view)[i],
                                  view.action_mask[i], bool(view.active[i]), reward, s.done)
             if a is not None:
-                self.fly(s, a, grid)
+                self.fly(s, a)
             if t == 0 and evaluation:
                 self.online.save()  # what an evaluation block evaluates is kept
             self.publish_status(e, t)
         while self.pairing.dropped:
             e, t = self.pairing.dropped.pop()
-            self._refuse('unlearnable', f'episode {e} step {t}: its reward split never came')
+            self.refusals.refuse('unlearnable', 'global state',
+                                 f'episode {e} step {t}: its reward split never came')
 
     def make_learner(self, view, grid, i: int):
         import torch
@@ -239,14 +292,9 @@ class PolicyNode(Node):
         return super().destroy_node()
 
     def publish_diagnostics(self):
-        self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}', self.refusals.counts,
+        self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}',
+                                              dict(self.refusals.counts, resent=self.resend.resent),
                                               self.get_clock().now().to_msg()))
-
-
-class _NeedsBackground:
-    """Mode train's stand-in policy until its learner exists: wait for the background."""
-
-    needs_background = True
 
 
 def main(args=None):

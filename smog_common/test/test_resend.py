@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from smog_drone_sim.resend import Resender
+from smog_common.resend import Resender
 
 
 def _resender(period_s=1.0):

@@ -1,5 +1,7 @@
-"""At-least-once delivery of a drone's reading, shared by the simulated drone and the bridge.
+"""At-least-once delivery on the slot protocol: a drone's reading (the simulated drone and the
+bridge) and a policy's waypoint are re-sent until the protocol moves on.
 
+Told for a drone's reading; a policy's waypoint is the same, re-sent until a newer state comes.
 A reading can be lost, or refused as 'future' by an assimilator that has not opened its slot
 yet (a forged waypoint flown early); nothing else would ever send it again and the mission
 would wait for it for ever. So the drone holds its latest Observation and publishes it again
