@@ -11,6 +11,7 @@ from collections import defaultdict
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from smog_bringup.recorder import after_publishers
 from smog_bringup.runner import MissionRunner
@@ -32,18 +33,20 @@ def mission_topics(n_drones: int) -> list:
 
 
 class Observer:
-    """Records every message of some topics (default: the mission's), in arrival order, on a
-    background executor."""
+    """Records every distinct message (every one with `repeats`) of some topics (default: the
+    mission's), in arrival order, on a background executor."""
 
     count = 0
 
-    def __init__(self, n_drones: int, topics=None, name='mission_observer'):
+    def __init__(self, n_drones: int, topics=None, name='mission_observer', repeats=False):
         if not rclpy.ok():
             rclpy.init()
         Observer.count += 1
         self.node = rclpy.create_node(f'{name}_{os.getpid()}_{Observer.count}')
         self.lock = threading.Lock()
         self.log = defaultdict(list)
+        self.seen = defaultdict(set)
+        self.repeats = repeats
         watched = topics or mission_topics(n_drones)
         for topic, kind, profile in watched:
             if topic != GLOBAL_STATE:
@@ -62,8 +65,13 @@ class Observer:
         self.node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), profile)
 
     def _add(self, topic, msg):
+        # Senders re-send until the protocol moves on (at-least-once): a re-send is the same
+        # message, recorded once unless `repeats`.
+        raw = serialize_message(msg)
         with self.lock:
-            self.log[topic].append(msg)
+            if self.repeats or raw not in self.seen[topic]:
+                self.seen[topic].add(raw)
+                self.log[topic].append(msg)
 
     def get(self, topic):
         with self.lock:

@@ -1,9 +1,13 @@
 """`make demo` end to end: the mission over ROS 2 through the launch runner, its MCAP recording
-(read back with the mcap-ros2-support decoder), the summary and the pictures."""
+(read back with the mcap-ros2-support decoder), the summary and the pictures, which a replay
+of the recording writes again; and how a mission that cannot finish, stalls or cannot start
+ends."""
 import json
 import os
+import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -51,7 +55,10 @@ def test_summary_is_consistent(demo):
         assert 0 < ep['distance_flown_m'][d] <= 2000.0
         assert ep['distance_flown_m'][d] == pytest.approx(ep['budget_used_m'][d], rel=1e-9)
         assert np.isfinite(ep['rewards'][d])
-    assert ep['lost'] == []
+    assert ep['lost'] == [] and ep['complete'] and summary['missing_episodes'] == []
+    assert summary['recording']['damage'] is None and summary['recording']['messages_read'] > 0
+    assert set(summary['ignored']) == {'undecodable', 'malformed', 'duplicate', 'conflicting',
+                                       'orphan'}
     assert (ep['scheme'], ep['bias'], ep['alpha'], ep['delta_per_m']) == \
         ('difference', 'over', 0.3, 0.014)
     # what it prints: where everything is, and a one-line result
@@ -74,6 +81,11 @@ def test_recording_holds_every_slot_in_order(demo):
         for _, channel, _, msg in reader.iter_decoded_messages(
                 topics=['/smog/global_state', '/smog/rewards'], log_time_order=True):
             (states if channel.topic == '/smog/global_state' else rewards).append(msg)
+    # A slot that waits has its state said again (at-least-once): the same message.
+    first = {}
+    for s in states:
+        assert first.setdefault((s.episode, s.step), s) == s
+    states = list(first.values())
     assert header.profile == 'ros2'
     assert {c.topic for c in info.channels.values()} == TOPICS
     assert {s.encoding for s in info.schemas.values()} == {'ros2msg'}
@@ -110,6 +122,22 @@ def test_pictures_are_real_pictures(demo):
         assert freq.max() / len(rgb) < 0.9, name
 
 
+def test_a_replay_of_the_recording_writes_the_same_outputs(demo, tmp_path):
+    out, _ = demo
+    again = tmp_path / 'replay'
+    run = subprocess.run([sys.executable, '-m', 'smog_bringup.replay', str(out / 'mission.mcap'),
+                          '--out', str(again)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    assert json.loads((again / 'summary.json').read_text()) == \
+        json.loads((out / 'summary.json').read_text())
+    assert sorted(p.name for p in again.iterdir()) == ['convergence.png', 'maps.png',
+                                                        'summary.json']
+    for name in ('summary.json', 'maps.png', 'convergence.png'):
+        assert (again / name).read_bytes() == (out / name).read_bytes(), name
+    assert run.stdout.splitlines()[-1] == next(
+        line for line in demo[1].stdout.splitlines() if line.startswith('result:'))
+
+
 def test_a_mission_that_cannot_finish_fails_clearly(tmp_path):
     # Real time: the first slot alone takes longer than the allowed 5 s.
     run = _demo(tmp_path / 'slow', '--time-scale', '1', '--timeout', '5', '--quiet',
@@ -117,6 +145,31 @@ def test_a_mission_that_cannot_finish_fails_clearly(tmp_path):
     assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
     assert 'smog demo: error: the mission did not finish within 5 s' in run.stderr
     assert not (tmp_path / 'slow' / 'summary.json').exists()
+    assert 'Traceback' not in run.stderr
+
+
+def test_a_mission_that_stalls_is_stopped_and_says_where(tmp_path):
+    # Real time: a slot takes 15 s or more (a flight and a 5 s hover), so no new global state
+    # comes for 10 s (the nodes are up by then): the watchdog stops it long before --timeout.
+    started = time.monotonic()
+    run = _demo(tmp_path / 'stall', '--time-scale', '1', '--stall-s', '10', '--quiet',
+                timeout=120)
+    assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
+    assert re.search(r'smog demo: error: the mission stalled (at episode 0 step \d+|before the '
+                     r'first global state) for 10 s \(--stall-s', run.stderr), run.stderr[-2000:]
+    assert time.monotonic() - started < 60
+    assert not any(line.startswith('Traceback') for line in run.stderr.splitlines())
+
+
+def test_a_node_that_cannot_start_ends_the_mission_with_its_reason(tmp_path):
+    started = time.monotonic()
+    run = _demo(tmp_path / 'fatal', '--mode', 'greedy', '--checkpoint',
+                str(tmp_path / 'no_such.pt'), '--quiet', timeout=120)
+    assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
+    assert re.search(r"smog demo: error: the mission failed: drone_\d_policy-\d+ failed to "
+                     r"start: \[FATAL\] \[\w+\]: .*no_such\.pt", run.stderr), run.stderr[-2000:]
+    assert time.monotonic() - started < 60
+    assert not (tmp_path / 'fatal' / 'summary.json').exists()
     assert 'Traceback' not in run.stderr
 
 
@@ -141,7 +194,8 @@ def test_demo_on_sitl_writes_the_same_outputs_with_the_flown_paths(tmp_path):
         # and the budget is charged with what was really flown.
         assert 0 < ep['budget_used_m'][d] <= 300.0
     from smog_bringup import report
-    recording = report.read_recording(out / 'mission.mcap')
+    recording = report.collect(report.read_recording(out / 'mission.mcap').messages,
+                               scenario_from('').grid)
     paths = recording.episodes[0].paths
     assert all(len(paths[f'drone_{i}']) > 5 for i in range(N)), {k: len(v) for k, v in
                                                                   paths.items()}

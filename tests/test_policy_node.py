@@ -63,7 +63,8 @@ def _counters(observer):
 
 def test_forged_states_and_backgrounds_are_refused_and_the_genuine_state_answered(tmp_path):
     observer = Observer(1, [('/drone_0/waypoint', Waypoint, WATCH),
-                            ('/diagnostics', DiagnosticArray, VOLATILE)], name='policy_probe')
+                            ('/diagnostics', DiagnosticArray, VOLATILE)], name='policy_probe',
+                        repeats=True)
     node = observer.node
     state_pub = node.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
     background_pub = node.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)

@@ -91,8 +91,13 @@ class AssimilatorNode(Node):
             self.create_subscription(DroneStatus, *self.speakers.guard(
                 f'/{drone}/{topics.DRONE_STATUS}', 'status', self.on_status, speaker),
                 qos.STATUS)
-        self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(), z=self.altitude))
+        self.publish_background()
         self.create_timer(0.05, self.check_silence)
+        if not (p.resend_s >= 0 and np.isfinite(p.resend_s)):
+            raise ValueError(f'resend_s must be finite and >= 0 s, got {p.resend_s!r}')
+        self.resend_s, self.said_at = p.resend_s, -np.inf
+        if p.resend_s > 0:
+            self.create_timer(p.resend_s / 4, self.say_again)
         self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
         self.finished = False
         # Episode 0 waits for the fleet: every drone heard, every policy (plus `viewers`, e.g.
@@ -123,6 +128,10 @@ class AssimilatorNode(Node):
                              f'{provider!r} gives none')
         return Assimilation(fields.x_b, self.grid.coords, self.config.n_drones, config,
                             truth=fields.truth)
+
+    def publish_background(self):
+        self.background_msg = map_msg(self.grid, self.x_b, self._stamp(), z=self.altitude)
+        self.background_pub.publish(self.background_msg)
 
     # -------------------------------------------------------------------- journal
     def _journal(self, kind: str, **fields):
@@ -189,8 +198,7 @@ class AssimilatorNode(Node):
         if scenario != self.scenario:  # the plume changed: new truth, new x_b, for everyone
             self.core.assimilation = self.assimilation_of(scenario, '')
             self.scenario = scenario
-            self.background_pub.publish(map_msg(self.grid, self.x_b, self._stamp(),
-                                                z=self.altitude))
+            self.publish_background()
             self.get_logger().info(f'episode {self.core.episode + 1}: scenario {scenario!r}')
         self.pending_begin = False
         plan = self.core.begin_episode(self._now(), nxt.start_cells)
@@ -202,6 +210,7 @@ class AssimilatorNode(Node):
         m.header.stamp, m.header.frame_id = self._stamp(), 'map'
         self.last_start = m
         self._publish(self.start_pub, m)
+        self.said_at = self._now()
         kind = 'evaluation episode' if nxt.evaluation else 'episode'
         self.get_logger().info(f'{kind} {plan.episode}: start cells {plan.start_cells.tolist()}')
 
@@ -290,6 +299,7 @@ class AssimilatorNode(Node):
         s.header.stamp, s.header.frame_id = stamp, 'map'
         self.last_state = s
         self._publish(self.state_pub, s)
+        self.said_at = self._now()
         self._publish(self.analysis_pub, analysis)
         self._publish(self.variance_pub, variance)
         if out.done:
@@ -332,6 +342,19 @@ class AssimilatorNode(Node):
             self.pending_begin = True
         else:
             self.begin()
+
+    def say_again(self):
+        """A slot that waits may wait for what a listener refused or missed (a stranger on
+        the topic, a restart): say where the mission stands again; every listener takes a
+        repeat as a duplicate."""
+        now = self._now()
+        if not self.started or self.finished or now - self.said_at < self.resend_s:
+            return
+        self.said_at = now
+        self.background_pub.publish(self.background_msg)
+        for pub, msg in ((self.start_pub, self.last_start), (self.state_pub, self.last_state)):
+            if msg is not None:
+                pub.publish(msg)
 
     def destroy_node(self):
         if self.journal is not None:

@@ -151,6 +151,7 @@ class Coordinator:
         self.ppm = np.full(N, np.nan)              # each drone's last accepted reading
         self._received: dict[int, ObservationIn] = {}
         self._skipped: set[int] = set()
+        self._assimilated: dict[tuple, ObservationIn] = {}  # (drone, step): what was used
         self._heard = np.full(N, now)  # starts the silence clock for everyone
         self._opened = now
         return EpisodePlan(self.episode, self.drone_ids, start.copy(), self.b_max.copy())
@@ -187,6 +188,8 @@ class Coordinator:
             return Verdict('stale' if o.episode < self.episode else 'future',
                            f'{key}: current episode is {self.episode}')
         if o.step != self.step:
+            if self._assimilated.get((i, o.step)) == o:  # a re-send that came late
+                return Verdict('duplicate', f'{key}: already assimilated')
             return Verdict('stale' if o.step < self.step else 'future',
                            f'{key}: current step is {self.step}')
         if self.lost[i]:
@@ -275,6 +278,7 @@ class Coordinator:
         sensed = np.zeros(N, dtype=bool)
         ppm = np.full(N, np.nan)
         for i, o in self._received.items():
+            self._assimilated[i, o.step] = o
             self.cells[i], self.budgets[i] = o.cell, o.budget_remaining
             self.missed[i] = 0
             if o.landed:

@@ -63,6 +63,9 @@ class AssimilatorParams:
                                  "drone's two cells are refused as implausible, ppm/m "
                                  '(0 = no limit; the steepest benchmark plume: 9.9)')
     check_publishers: bool = param(True, CHECK_DOC)
+    resend_s: float = param(1.0, 'while a slot waits, publish the background, the episode '
+                            'start and the last state again this often (at-least-once); 0 = '
+                            'never')
     journal: str = param('', 'append every accepted observation and decision here (fsync per '
                          'slot); a restarted assimilator rebuilds its state from it ("" = '
                          'none)')

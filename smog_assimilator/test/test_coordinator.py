@@ -46,8 +46,9 @@ def test_keys_and_duplicates_are_refused_and_counted():
     assert c.offer(_obs('drone_1', 0, 1, 4), 0).kind == 'future'
     assert c.offer(_obs('drone_1', 0, 0, 4), 0).accepted
     c.close_slot(1.0)
-    assert c.offer(_obs('drone_1', 0, 0, 4), 2).kind == 'stale'
-    assert c.counters == {'accepted': 2, 'duplicate': 1, 'invalid': 1, 'unknown': 1,
+    assert c.offer(_obs('drone_1', 0, 0, 4), 2).kind == 'duplicate'  # a late re-send
+    assert c.offer(_obs('drone_1', 0, 0, 4, ppm=9.0), 2).kind == 'stale'
+    assert c.counters == {'accepted': 2, 'duplicate': 2, 'invalid': 1, 'unknown': 1,
                           'future': 2, 'stale': 1}
 
 

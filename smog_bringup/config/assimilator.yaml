@@ -29,6 +29,7 @@ assimilator:
     ppm_max: 10000.0           # readings above this are refused as implausible: the sensor's range, ppm
     max_ppm_per_m: 100.0       # readings changing faster than this between a drone's two cells are refused as implausible, ppm/m (0 = no limit; the steepest benchmark plume: 9.9)
     check_publishers: true     # refuse protocol messages while a node other than their speaker publishes on their topic (smog_common/speakers.py); false for a hand-driven node
+    resend_s: 1.0              # while a slot waits, publish the background, the episode start and the last state again this often (at-least-once); 0 = never
     journal: ""                # append every accepted observation and decision here (fsync per slot); a restarted assimilator rebuilds its state from it ("" = none)
     altitude_m: 2.0            # z of published positions and maps
     diagnostics_period_s: 1.0  # period of /diagnostics

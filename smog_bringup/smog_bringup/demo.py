@@ -4,9 +4,10 @@
 
 Runs the mission launch file once through the mission runner (runner.py: smog's launch
 runner as a subprocess; its prefixed output is streamed here) while an in-process rclpy
-Recorder writes every mission topic to OUT/mission.mcap. After the runner exits, report.py
-computes everything else from that recording (and, it being a simulation, from the
-scenario's truth):
+Recorder writes every mission topic to OUT/mission.mcap, with the mission and its parameters
+as metadata. After the runner exits and the recording is closed, replay.write_report (the
+same function as `python -m smog_bringup.replay OUT/mission.mcap`) computes everything else
+from that recording (and, it being a simulation, from the scenario's truth):
   OUT/summary.json     per episode: slots, final MAE(x_a) and MAE(x_b) vs the truth, distance
                        flown and rewards per drone, lost drones, scheme, bias, alpha, delta, seed
   OUT/maps.png         truth, background x_b, final analysis x_a with the drones' tracks,
@@ -18,6 +19,9 @@ scenario are the assimilator's parameters as the launch file resolves them: its 
 arguments the demo leaves at their defaults).
 The ROS graph is private: ROS_DOMAIN_ID is derived from the pid unless set, discovery is
 localhost only; episode 0 waits until the recorder has discovered the global state.
+A node that fails to start (a FATAL line, see launcher/supervision.py) ends the mission at
+once, named with its reason; a mission that closes no slot (no new global state) for
+--stall-s s is stopped, said where it stalled.
 Exit status 0 on success (a node that fails to shut down after a complete, recorded mission
 is a warning), 1 when the mission or its recording fails, 2 on bad arguments, 130 when
 interrupted (SIGINT, SIGTERM, SIGHUP: the mission is stopped and the partial recording closed).
@@ -26,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import signal
 import sys
@@ -39,8 +42,8 @@ import yaml
 from smog_common import topics
 from smog_planner.policies import POLICY_NAMES
 
-from . import launch_main, launcher, plots, report
-from .runner import MissionRunner, RunnerTimeout, isolate_ros_graph
+from . import launch_main, launcher, replay, report
+from .runner import STALL_S, MissionRunner, Progress, RunnerTimeout, isolate_ros_graph
 
 PREFIX = 'smog demo:'
 
@@ -69,8 +72,11 @@ def parse_args(argv=None):
                    help='simulated seconds per wall-clock second; 0 = as fast as possible '
                    '(default), 1 = real time')
     p.add_argument('--timeout', type=float, default=1800.0,
-                   help='give up after this many seconds (default 1800); a mission that '
-                   'closes no slot for 60 s + 150 s x time-scale is given up too')
+                   help='give up after this many seconds (default 1800)')
+    p.add_argument('--stall-s', type=float, default=None,
+                   help=f'give up on a mission that closes no slot for this many seconds '
+                   f'(default {STALL_S:.0f} s + 150 s x time-scale: a slot\'s longest flight '
+                   'and hover)')
     p.add_argument('--vehicle', default='sim', choices=('sim', 'sitl'),
                    help='sim: simulated drones (default); sitl: one ArduPilot Copter SITL '
                    'instance per drone, flown by mavlink_bridge (docs/ardupilot.md)')
@@ -90,6 +96,10 @@ def parse_args(argv=None):
         p.error('--mode greedy (the learned policy) needs --checkpoint FILE')
     if a.time_scale < 0 or a.timeout <= 0:
         p.error('--time-scale must be >= 0 and --timeout > 0')
+    if a.stall_s is None:
+        a.stall_s = STALL_S + 150.0 * a.time_scale
+    if not a.stall_s > 0:
+        p.error('--stall-s must be > 0')
     if a.budget is not None and not a.budget > 0:
         p.error('--budget must be > 0')
     if a.vehicle == 'sitl' and a.time_scale:
@@ -133,8 +143,9 @@ def assimilator_parameters(arguments: dict) -> dict:
 
 # ------------------------------------------------------------------------------ flying
 
-class Progress:
-    """What the recorder has seen of the slot protocol (to know when the recording is whole)."""
+class Completeness:
+    """What the recorder has seen of the slot protocol: when the recording is whole, and the
+    watchdog's progress (a new global-state key)."""
 
     def __init__(self):
         from smog_msgs.msg import GlobalState, RewardSplit
@@ -142,18 +153,21 @@ class Progress:
         self.lock = threading.Lock()
         self.done_steps: dict[int, int] = {}              # episode -> last step (done)
         self.rewards: dict[int, set] = collections.defaultdict(set)
-        self.last_state = time.monotonic()                # when the last global state came
+        self.progress = Progress()
 
     def __call__(self, topic, data, _log_time):
         if topic not in self._types:
             return
         from rclpy.serialization import deserialize_message
-        m = deserialize_message(data, self._types[topic])
+        try:
+            m = deserialize_message(data, self._types[topic])
+        except Exception:   # forged bytes are the report's to count, not ours
+            return
         with self.lock:
             if topic == topics.REWARDS:
                 self.rewards[m.episode].add(m.step)
                 return
-            self.last_state = time.monotonic()
+            self.progress.state(m.episode, m.step)
             if m.done:
                 self.done_steps[m.episode] = m.step
 
@@ -165,26 +179,29 @@ class Progress:
 
 
 class MissionRecorder:
-    """The mission topics recorded by an rclpy Recorder node, spun on a thread of its own."""
+    """The mission topics recorded by an rclpy Recorder node, spun on a thread of its own;
+    the recording begins with metadata record replay.MISSION."""
 
-    def __init__(self, path: str, n_drones: int):
+    def __init__(self, path: str, n_drones: int, described: dict):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from .recorder import Recorder, mission_topics
+        from .recorder import McapRecorder, Recorder, mission_topics
         # Our own SIGINT handling (KeyboardInterrupt in the main thread), not rclpy's: on
         # Ctrl-C the runner must be stopped and the recording closed, not the context shut
         # under the spinner.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         every = mission_topics(n_drones)
         self.topics = [t for t, _, _ in every]
-        self.progress = Progress()
+        self.seen = Completeness()
         # The global state last (see recorder.after_publishers).
         (self.gate,) = [t for t in every if t[0] == topics.GLOBAL_STATE]
-        self.node = Recorder(path, [t for t in every if t is not self.gate],
+        recording = McapRecorder(path)
+        recording.add_metadata(replay.MISSION, described)
+        self.node = Recorder(recording, [t for t in every if t is not self.gate],
                              node_name=f'smog_demo_recorder_{os.getpid()}',
-                             on_message=self.progress)
+                             on_message=self.seen)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
@@ -205,137 +222,125 @@ class MissionRecorder:
     def drain(self, episodes: int, timeout: float = 10.0):
         # The recorder may still be draining its queues when the nodes are gone.
         deadline = time.monotonic() + timeout
-        while not self.progress.complete(episodes) and time.monotonic() < deadline:
+        while not self.seen.complete(episodes) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.2)
 
-    def close(self) -> dict:
-        """Finish the file and the node; the message count per topic."""
-        import rclpy
+    def stop(self) -> dict:
+        """Stop recording; the message count per topic."""
         self.executor.shutdown()
         self.spinner.join(timeout=10)
+        return dict(self.node.recording.counts)
+
+    def close(self, facts: dict):
+        """Finish the file (metadata record replay.RUN last) and the node."""
+        import rclpy
+        self.node.recording.add_metadata(replay.RUN, replay.run_record(facts))
         self.node.close()
-        counts = dict(self.node.recording.counts)
         self.node.destroy_node()
         rclpy.try_shutdown()
-        return counts
 
 
 def supervise(runner: MissionRunner, args, progress: Progress) -> int:
     """The runner's exit status; DemoError when it overstays (stopped), KeyboardInterrupt
     after stopping it."""
-    # A slot takes at most one flight across the map and a hover: at time_scale 1 about
-    # 140 s; no new global state for much longer means a node is gone (a dead policy
-    # leaves its drone waiting, and the assimilator waits for it).
-    stall_s = 60.0 + 150.0 * args.time_scale
     try:
-        return runner.wait(args.timeout, stall_s=stall_s, progress=lambda: progress.last_state)
+        return runner.wait(args.timeout, stall_s=args.stall_s, progress=progress)
     except RunnerTimeout as exc:
-        why = (f'no slot was closed for {stall_s:.0f} s (a node died or hangs?)' if exc.stalled
-               else f'the mission did not finish within {args.timeout:.0f} s (--timeout)')
-        raise DemoError(f'{why}; stopped it. Last output:\n{runner.tail()}') from None
+        why = (f'{exc.reason} (--stall-s: a node died or hangs?)' if exc.stalled
+               else f'did not finish within {args.timeout:g} s (--timeout)')
+        raise DemoError(f'the mission {why}; stopped it. Last output:\n{runner.tail()}') \
+            from None
     except KeyboardInterrupt:
         runner.stop()
         raise
 
 
-def fly(args, recording_path: str) -> dict:
-    """Run the mission with a recorder up; returns run facts; raises DemoError on failure."""
-    recorder = MissionRecorder(recording_path, args.drones)
-    runner = None
+def fly(args, recording_path: str, described: dict) -> dict:
+    """Run the mission with a recorder up, and close the recording with the run's facts;
+    returns them; raises DemoError on failure."""
+    recorder = MissionRecorder(recording_path, args.drones, described)
+    runner, rc, wall, counts = None, None, None, {}
     try:
         runner = MissionRunner(launch_arguments(args),
                                stream=None if args.quiet else sys.stdout)
         recorder.open_gate()
-        rc = supervise(runner, args, recorder.progress)
+        rc = supervise(runner, args, recorder.seen.progress)
         wall = time.monotonic() - runner.started
-        recorder.drain(args.episodes)
+        if not runner.failures():    # a node that failed to start: nothing is in flight
+            recorder.drain(args.episodes)
     finally:
         if runner is not None:
             runner.kill()
-        counts = recorder.close()
-    progress = recorder.progress
-    if not progress.complete(args.episodes):
-        missing = [e for e in range(args.episodes) if e not in progress.done_steps]
+        counts = recorder.stop()
+        # Every episode flown and recorded, a non-zero status is a node that did not shut
+        # down cleanly: said, and kept in the summary, but the mission's results stand.
+        problems = [line for line in runner.lines[-60:] if '[ERROR]' in line] \
+            if runner is not None and rc else []
+        facts = {'ros_domain_id': int(os.environ['ROS_DOMAIN_ID']), 'runner_exit_status': rc,
+                 'shutdown_problems': problems,
+                 'wall_s': None if wall is None else round(wall, 2),
+                 'recorded_messages': dict(sorted(counts.items()))}
+        recorder.close(facts)
+    if not recorder.seen.complete(args.episodes):
+        seen = recorder.seen
+        missing = [e for e in range(args.episodes) if e not in seen.done_steps]
         silent = [t for t in recorder.topics if not counts.get(t)]
-        why = (f'the launch runner exited with status {rc}' if rc != 0 else
+        failed = runner.failures()
+        why = ('; '.join(f'{name} failed to start: {line}' for name, line in failed) if failed
+               else f'the launch runner exited with status {rc}' if rc != 0 else
                f'the runner exited cleanly but the recording lacks the end of episode(s) '
                f'{missing or "?"} (final global state or rewards)')
         raise DemoError(f'the mission failed: {why}' +
                         (f'; nothing was recorded on {silent}' if silent else '') +
                         f'. Recording: {recording_path}. Last output:\n' + runner.tail())
-    # Every episode was flown and recorded; a non-zero status now is a node that did not
-    # shut down cleanly: said, and kept in the summary, but the mission's results stand.
-    problems = [line for line in runner.lines[-60:] if '[ERROR]' in line] if rc != 0 else []
-    return {'runner_exit_status': rc, 'wall_s': wall, 'message_counts': counts,
-            'shutdown_problems': problems}
+    return facts
 
 
 # ------------------------------------------------------------------------------ main
-
-def write_report(args, files: dict, params: dict, facts: dict) -> dict:
-    """summary.json, maps.png and convergence.png from the recording; the summary."""
-    from smog_drone_sim.plume import scenario_from
-    scenario = scenario_from(params['scenario'] or '')
-    try:
-        recording = report.read_recording(files['recording'])
-        report.check_complete(recording, args.episodes, scenario.grid)
-    except report.RecordingError as exc:
-        raise DemoError(f"{exc} (the recording: {files['recording']})") from None
-    if recording.skipped:
-        print(f'{PREFIX} warning: left out {len(recording.skipped)} recorded message(s) the '
-              'nodes would refuse:\n  ' + '\n  '.join(recording.skipped[:10]),
-              file=sys.stderr, flush=True)
-    mission = {'mode': args.mode, 'n_drones': args.drones, 'episodes': args.episodes,
-               'seed': args.seed, 'time_scale': args.time_scale, 'scenario': scenario.name,
-               'vehicle': args.vehicle}
-    summary = report.summarize(recording, scenario.truth, params, mission, facts)
-    summary['files'] = {k: os.path.basename(v) for k, v in files.items()}
-    with open(files['summary'], 'w') as f:
-        json.dump(summary, f, indent=1)
-    plots.draw(files['maps'], files['convergence'], recording, scenario.truth, summary)
-    return summary
-
 
 def run(args) -> int:
     isolate_ros_graph(os.environ)   # the recorder here and the mission's nodes: one graph
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
-    files = {k: os.path.join(out, v) for k, v in
-             [('recording', 'mission.mcap'), ('summary', 'summary.json'),
-              ('maps', 'maps.png'), ('convergence', 'convergence.png')]}
-    for f in files.values():         # nothing stale from an earlier run can pass for this one
-        if os.path.exists(f):
+    recording = os.path.join(out, 'mission.mcap')
+    for f in [recording] + [os.path.join(out, name) for name in replay.FILES.values()]:
+        if os.path.exists(f):       # nothing stale from an earlier run can pass for this one
             os.remove(f)
     print(f"{PREFIX} {args.drones} drones ({args.vehicle}), policy {args.mode}, "
           f"{args.episodes} episode(s), "
           f"seed {args.seed}; ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}, discovery "
-          f"localhost only; recording to {files['recording']}", flush=True)
+          f"localhost only; recording to {recording}", flush=True)
 
     try:   # before flying: a launch file or workspace at fault fails at once
         params = assimilator_parameters(launch_arguments(args))
     except launcher.LaunchError as exc:
         raise DemoError(f'the mission launch file: {exc}') from None
-    ran = fly(args, files['recording'])
-    summary = write_report(args, files, params, {
-        'ros_domain_id': int(os.environ['ROS_DOMAIN_ID']),
-        'runner_exit_status': ran['runner_exit_status'],
-        'shutdown_problems': ran['shutdown_problems'], 'wall_s': round(ran['wall_s'], 2),
-        'recorded_messages': dict(sorted(ran['message_counts'].items()))})
+    mission = {'mode': args.mode, 'n_drones': args.drones, 'episodes': args.episodes,
+               'seed': args.seed, 'time_scale': args.time_scale, 'vehicle': args.vehicle}
+    facts = fly(args, recording, replay.mission_record(mission, params))
 
-    counts = ran['message_counts']
-    print(f"{PREFIX} mission done in {ran['wall_s']:.1f} s; recorded {sum(counts.values())} "
+    def warn(line):
+        print(f'{PREFIX} warning: {line}', file=sys.stderr, flush=True)
+    try:
+        summary = replay.write_report(recording, out, warn)
+    except (OSError, replay.ReplayError) as exc:
+        raise DemoError(f'the report of {recording}: {exc}') from None
+    counts = facts['recorded_messages']
+    print(f"{PREFIX} mission done in {facts['wall_s']:.1f} s; recorded {sum(counts.values())} "
           f"messages on {sum(1 for v in counts.values() if v)} topics")
-    print(f"  recording    {files['recording']}  (MCAP, ros2msg/cdr: Foxglove, ros2 bag info)")
-    print(f"  summary      {files['summary']}")
-    print(f"  maps         {files['maps']}")
-    print(f"  convergence  {files['convergence']}")
-    if ran['runner_exit_status'] != 0:
+    print(f"  recording    {recording}  (MCAP, ros2msg/cdr: Foxglove, ros2 bag info; "
+          "python -m smog_bringup.replay writes this report from it)")
+    print('\n'.join(replay.listing(summary, out)))
+    if facts['runner_exit_status'] != 0:
         print(f"{PREFIX} warning: the mission finished and was recorded, but the launch runner "
-              f"exited with status {ran['runner_exit_status']} while shutting the nodes "
-              'down:\n  ' + '\n  '.join(ran['shutdown_problems'] or ['(no error lines)']),
+              f"exited with status {facts['runner_exit_status']} while shutting the nodes "
+              'down:\n  ' + '\n  '.join(facts['shutdown_problems'] or ['(no error lines)']),
               file=sys.stderr, flush=True)
     print(report.result_line(summary['episodes']), flush=True)
+    gaps = report.problems(summary)
+    if gaps:
+        raise DemoError('the recording of the mission is incomplete: ' + '; '.join(gaps))
     return 0
 
 

@@ -1,6 +1,7 @@
 """The demo's pictures from a mission recording and its summary (report.py): maps.png (truth,
 background, final analysis with the drones' tracks and flown paths, posterior variance) and
-convergence.png (MAE and team reward per slot). Matplotlib, Agg: no display needed."""
+convergence.png (MAE and team reward per slot; gaps where the recording lacks a slot).
+Matplotlib, Agg: no display needed."""
 from __future__ import annotations
 
 import numpy as np
@@ -14,13 +15,19 @@ TRACK_COLOURS = ('#ff3b30', '#00e5ff', '#ffffff', '#ff9500', '#ff2dd1', '#7dff3b
 
 
 def draw(maps_path, convergence_path, recording: Recording, truth: np.ndarray, summary: dict):
-    """maps.png (the last episode's final maps and tracks) and convergence.png."""
+    """maps.png (the last episode's last recorded maps and tracks) and convergence.png; the
+    summary has at least one episode."""
     summaries, mission = summary['episodes'], summary['mission']
     last = summaries[-1]
     ep = recording.episodes[last['episode']]
-    plot_maps(maps_path, recording.grid, truth, map_values(recording.background),
+    plot_maps(maps_path, recording.grid, truth, recording.background,
               ep.states[last['steps']], last, mission, ep.paths)
     plot_convergence(convergence_path, summaries, mission)
+
+
+def _values(series) -> np.ndarray:
+    """A summary's per-slot series as floats, NaN (a gap) where the recording lacks the slot."""
+    return np.array([np.nan if v is None else v for v in series], dtype=np.float64)
 
 
 def _image(ax, grid, values, title, label, cmap, norm, fig):
@@ -83,21 +90,25 @@ def plot_maps(path, grid, truth, x_b, final_state, summary, mission: dict, paths
     x_a = map_values(final_state.analysis)
     var = map_values(final_state.variance)
     ids = list(final_state.drone_ids)
-    vmax = float(max(truth.max(), x_b.max(), x_a.max()))
+    vmax = float(max(truth.max(), x_a.max(), truth.max() if x_b is None else x_b.max()))
     conc = PowerNorm(gamma=0.5, vmin=0.0, vmax=vmax)
     fig, axes = plt.subplots(2, 2, figsize=(12, 10.6), constrained_layout=True)
     (a, b), (c, d) = axes
     label = 'propylene (ppm, square-root scale)'
     _image(a, grid, truth, f"Truth $x_t$ ({mission['scenario']})\nmean {truth.mean():.1f} ppm, "
            f"max {truth.max():.0f} ppm", label, 'viridis', conc, fig)
-    _image(b, grid, x_b, f"Background $x_b$ (/smog/background)\nMAE vs truth "
-           f"{summary['mae_background_ppm']:.3g} ppm; bias {summary['bias']}, "
-           f"alpha {summary['alpha']}", label, 'viridis', conc, fig)
+    if x_b is None:
+        b.set_axis_off()
+        b.set_title('Background $x_b$ (/smog/background): not in the recording', fontsize=10)
+    else:
+        _image(b, grid, x_b, f"Background $x_b$ (/smog/background)\nMAE vs truth "
+               f"{summary['mae_background_ppm']:.3g} ppm; bias {summary['bias']}, "
+               f"alpha {summary['alpha']}", label, 'viridis', conc, fig)
+    below = ('' if summary['mae_reduction'] is None else
+             f" ({100 * summary['mae_reduction']:.0f}% below $x_b$)")
     _image(c, grid, x_a, f"Analysis $x_a$ after slot {summary['steps']}, with the drones' "
-           f"tracks\n"
-           f"MAE vs truth {summary['mae_analysis_ppm']:.3g} ppm "
-           f"({100 * (summary['mae_reduction'] or 0):.0f}% below $x_b$)", label, 'viridis',
-           conc, fig)
+           f"tracks\nMAE vs truth {summary['mae_analysis_ppm']:.3g} ppm{below}", label,
+           'viridis', conc, fig)
     handles, labels = _tracks(c, grid, summary, ids, paths or {})
     _image(d, grid, var, f"Posterior variance diag($B - KHB$) after slot {summary['steps']}\n"
            f"mean {summary['mean_variance_ppm2']:.3g} ppm², max {var.max():.3g} ppm²",
@@ -119,10 +130,11 @@ def plot_maps(path, grid, truth, x_b, final_state, summary, mission: dict, paths
 
 def _mae_panel(ax, summaries, many: bool):
     for k, s in enumerate(summaries):
-        colour, mae = f'C{k}', s['mae_analysis_per_step_ppm']
+        colour, mae = f'C{k}', _values(s['mae_analysis_per_step_ppm'])
         tag = f"episode {s['episode']}" if many else 'analysis'
         ax.plot(range(len(mae)), mae, 'o-', color=colour, ms=4, label=f'MAE($x_a$), {tag}')
-        if k == 0 or s['mae_background_ppm'] != summaries[0]['mae_background_ppm']:
+        if s['mae_background_ppm'] is not None and (
+                k == 0 or s['mae_background_ppm'] != summaries[0]['mae_background_ppm']):
             ax.axhline(s['mae_background_ppm'], color='black' if k == 0 else colour, ls='--',
                        lw=1, label=f"MAE($x_b$) = {s['mae_background_ppm']:.3g} ppm, "
                        'background' + (f", episode {s['episode']}" if k else ''))
@@ -138,12 +150,12 @@ def _mae_panel(ax, summaries, many: bool):
 
 def _reward_panel(ax, summaries, many: bool):
     for k, s in enumerate(summaries):
-        steps = np.arange(1, len(s['team_reward_per_step']) + 1)
+        team = _values(s['team_reward_per_step'])
+        steps = np.arange(1, len(team) + 1)
         if many:
-            ax.plot(steps, s['team_reward_per_step'], 'o-', color=f'C{k}', ms=4,
-                    label=f"episode {s['episode']}")
+            ax.plot(steps, team, 'o-', color=f'C{k}', ms=4, label=f"episode {s['episode']}")
         else:
-            ax.bar(steps, s['team_reward_per_step'], color=f'C{k}', width=0.7,
+            ax.bar(steps, np.nan_to_num(team), color=f'C{k}', width=0.7,
                    label='team reward $R_t$')
     s0 = summaries[0]
     ax.axhline(0, color='black', lw=0.8)

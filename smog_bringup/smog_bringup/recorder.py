@@ -196,7 +196,8 @@ class McapRecorder:
 
     add_topic(topic, type) registers a channel (done by write on first use); write(topic,
     msg_or_cdr_bytes, log_time_ns, publish_time_ns=None) appends one message: a message is
-    serialised with rclpy.serialization, bytes are taken as CDR of the topic's type.
+    serialised with rclpy.serialization, bytes are taken as CDR of the topic's type;
+    add_metadata(name, {key: value}) a metadata record.
     """
 
     def __init__(self, path: Union[str, os.PathLike], *, compression: str = 'none',
@@ -273,6 +274,14 @@ class McapRecorder:
             self._writer.add_message(channel_id=cid, log_time=int(log_time_ns), data=data,
                                      publish_time=int(publish_time_ns),
                                      sequence=self.counts[topic])
+
+    def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
+        """Append an MCAP metadata record (a name and string pairs; readers list them with
+        `mcap info`), where it falls among the messages: one written first survives a cut."""
+        with self._lock:
+            if self.closed:
+                raise ValueError(f'recording {self.path} is closed')
+            self._writer.add_metadata(name, dict(metadata))
 
     @property
     def message_count(self) -> int:

@@ -2,16 +2,24 @@
 subprocess, as `make demo`, the mission tests and bench-ros run it.
 
     isolate_ros_graph()                       # this process and the mission: a private graph
+    progress = Progress()                     # an observer node feeds it every global state
     runner = MissionRunner({'n_drones': 3, 'viewers': 1}, stream=sys.stdout)
     try:
-        status = runner.wait(timeout=600, stall_s=60)   # RunnerTimeout: it was stopped
-    finally:
+        status = runner.wait(timeout=600, stall_s=STALL_S, progress=progress)
+    finally:                                  # RunnerTimeout: it was stopped (.reason: why)
         runner.kill()
+    runner.failures()                         # [(process, its FATAL line)]: failed to start
 
 The runner is in a session of its own, so a terminal's Ctrl-C reaches only the caller, which
 decides how to stop it (stop(): SIGINT, on which the launch runner stops its nodes, then
 SIGKILL). Its stdout and stderr are read as one stream, kept line by line (``lines``) and
 copied to ``stream`` when given.
+
+The stall watchdog sees the mission's progress where the global state is: a new
+(episode, step) key of /smog/global_state in an observer node of the caller's (the demo's
+recorder, fly_or_exit's observer) fed to a Progress. Repeats (at-least-once resends, a
+restarted assimilator's journal) are no progress. The clock starts with the runner, so
+start-up counts: STALL_S is above the assimilator's 60 s wait for its fleet.
 """
 from __future__ import annotations
 
@@ -27,11 +35,18 @@ import time
 from collections.abc import Callable, Mapping, MutableMapping
 from typing import Optional, TextIO
 
-from . import launch_main
+from smog_common import topics
 
-__all__ = ['MissionRunner', 'RunnerTimeout', 'isolate_ros_graph', 'fly_or_exit']
+from . import launch_main
+from .launcher.supervision import FAILED
+
+__all__ = ['MissionRunner', 'Progress', 'RunnerTimeout', 'STALL_S', 'isolate_ros_graph',
+           'fly_or_exit']
 
 _POLL_S = 0.1
+# Default stall limit, s: a slot at time scale 0 takes well under a second, and the
+# assimilator waits at most 60 s for its fleet before episode 0.
+STALL_S = 120.0
 
 
 def isolate_ros_graph(environ: MutableMapping[str, str] = os.environ) -> MutableMapping[str, str]:
@@ -49,11 +64,39 @@ def isolate_ros_graph(environ: MutableMapping[str, str] = os.environ) -> Mutable
 
 
 class RunnerTimeout(Exception):
-    """MissionRunner.wait gave up on the mission and stopped it."""
+    """MissionRunner.wait gave up on the mission and stopped it; reason: why, in a line."""
 
-    def __init__(self, message: str, *, stalled: bool, status: int):
+    def __init__(self, message: str, *, reason: str, stalled: bool, status: int):
         super().__init__(message)
-        self.stalled, self.status = stalled, status
+        self.reason, self.stalled, self.status = reason, stalled, status
+
+
+class Progress:
+    """When the mission last made progress, and where: the last global-state key
+    (episode, step) seen for the first time. Thread-safe (fed by an executor's thread, read
+    by the watchdog)."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic):
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._seen: set[tuple[int, int]] = set()
+        self.since = clock()                  # when the last new key came (or the start)
+        self.at: Optional[tuple[int, int]] = None
+
+    def state(self, episode: int, step: int) -> bool:
+        """Note a global state; True when its key is new (progress)."""
+        key = (int(episode), int(step))
+        with self._lock:
+            if key in self._seen:
+                return False
+            self._seen.add(key)
+            self.at, self.since = key, self._clock()
+            return True
+
+    def where(self) -> str:
+        with self._lock:
+            return ('before the first global state' if self.at is None
+                    else f'at episode {self.at[0]} step {self.at[1]}')
 
 
 class MissionRunner:
@@ -106,28 +149,34 @@ class MissionRunner:
     def poll(self) -> Optional[int]:
         return self.proc.poll()
 
+    def failures(self) -> list[tuple[str, str]]:
+        """(process, its FATAL line) of each process the launch runner says failed to start."""
+        return [(m['name'], m['why']) for m in map(FAILED.search, self.lines) if m]
+
     def wait(self, timeout: Optional[float] = None, *, stall_s: Optional[float] = None,
-             progress: Optional[Callable[[], float]] = None, grace: float = 30.0) -> int:
+             progress: Optional[Progress] = None, grace: float = 30.0) -> int:
         """The runner's exit status, once it has exited and its output is read.
 
         A watchdog: a runner still running ``timeout`` s after its start, or ``stall_s`` s
-        after the last progress (progress() returns the time.monotonic() of the last; by
-        default the last line of output), is stopped (stop(grace)) and RunnerTimeout raised.
+        after the last progress (a new key in ``progress``; without one, a new line of
+        output), is stopped (stop(grace)) and RunnerTimeout raised.
         """
-        progress = progress or (lambda: self.last_output)
         while self.proc.poll() is None:
             now = time.monotonic()
             if timeout is not None and now - self.started > timeout:
-                self._give_up(f'the mission did not finish within {timeout:g} s', False, grace)
-            if stall_s is not None and now - progress() > stall_s:
-                self._give_up(f'the mission made no progress for {stall_s:g} s', True, grace)
+                self._give_up(f'did not finish within {timeout:g} s', False, grace)
+            since = self.last_output if progress is None else progress.since
+            if stall_s is not None and now - since > stall_s:
+                where = 'with no output' if progress is None else progress.where()
+                self._give_up(f'stalled {where} for {stall_s:g} s', True, grace)
             time.sleep(_POLL_S)
         return self._reap(None)
 
-    def _give_up(self, what: str, stalled: bool, grace: float):
+    def _give_up(self, reason: str, stalled: bool, grace: float):
         status = self.stop(grace)
-        raise RunnerTimeout(f'{what}; stopped it (exit status {status}). Last output:\n'
-                            + self.tail(), stalled=stalled, status=status)
+        raise RunnerTimeout(f'the mission {reason}; stopped it (exit status {status}). Last '
+                            'output:\n' + self.tail(), reason=reason, stalled=stalled,
+                            status=status)
 
     def interrupt(self):
         """SIGINT, as Ctrl-C would: the launch runner stops its nodes and exits."""
@@ -165,13 +214,15 @@ class MissionRunner:
 
 
 def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
-                observe=()) -> float:
+                observe=(), stall_s: float = STALL_S) -> float:
     """A benchmark's mission, flown to its end: returns its wall time (s). observe:
     (message type, topic, callback) subscriptions of an rclpy node of this process, spun
     while it flies (reliable, transient local, deep: a late joiner misses nothing; the
-    caller has initialised rclpy). A mission that fails or runs past `timeout` ends the
-    script (SystemExit) with the reason and the tail of its output, `what` naming it."""
-    node = ex = None
+    caller has initialised rclpy). When it observes the global state, that is the stall
+    watchdog's progress too (no new state for stall_s s ends the mission); without, only
+    `timeout` applies. A mission that fails, stalls or runs past `timeout` ends the script
+    (SystemExit) with the reason and the tail of its output, `what` naming it."""
+    node = ex = progress = None
     if observe:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -180,6 +231,9 @@ def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
         node = rclpy.create_node(f'{what.replace("-", "_")}_observer_{next(_observers)}')
         for msg_type, topic, callback in observe:
+            if topic == topics.GLOBAL_STATE:
+                progress = progress or Progress()
+                callback = _noting(progress, callback)
             node.create_subscription(msg_type, topic, callback, qos)
         ex = SingleThreadedExecutor()
         ex.add_node(node)
@@ -187,7 +241,8 @@ def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
     t0 = time.perf_counter()
     runner = MissionRunner(arguments)
     try:
-        rc = runner.wait(timeout=timeout)
+        rc = runner.wait(timeout=timeout, stall_s=stall_s if progress else None,
+                         progress=progress)
     except RunnerTimeout as exc:
         raise SystemExit(f'{what}: {exc}') from None
     finally:
@@ -198,8 +253,16 @@ def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
         ex.shutdown()
         node.destroy_node()
     if rc != 0:
-        raise SystemExit(f'{what}: the mission failed ({rc}):\n{runner.tail(40)}')
+        failed = ''.join(f'\n  {name} failed to start: {why}' for name, why in runner.failures())
+        raise SystemExit(f'{what}: the mission failed ({rc}){failed}\n{runner.tail(40)}')
     return wall
+
+
+def _noting(progress: Progress, callback):
+    def noted(m):
+        progress.state(m.episode, m.step)
+        callback(m)
+    return noted
 
 
 _observers = itertools.count()

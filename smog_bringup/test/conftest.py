@@ -32,6 +32,20 @@ SCRIPTS = {
         time.sleep(0.5)
         print('done')
     """,
+    'fatal': """
+        import sys, time
+        time.sleep(0.5)  # the others are up by then
+        print('[FATAL] [FakeNode]: time_scale must be >= 0, got -1.0', file=sys.stderr)
+        sys.exit(1)
+    """,
+    'crash_once': """
+        import os, sys
+        if not os.path.exists(os.environ['SMOG_MARK']):
+            open(os.environ['SMOG_MARK'], 'w').close()
+            print('crashing')
+            sys.exit(3)
+        print('done')
+    """,
     'stubborn': """
         import signal, time
         signal.signal(signal.SIGINT, signal.SIG_IGN)

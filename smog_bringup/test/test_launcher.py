@@ -408,7 +408,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
     assert params(specs[0]) == {'n_drones': 2, 'budgets': [2000.0], 'episodes': 1, 'seed': 7,
                                 'steps': 0, 'eval_every': 0, 'eval_episodes': 10,
                                 'run_dir': '', 'scenario': '', 'next_scenario': '',
-                                'switch_episode': 0, 'silence_s': 10.0, 'viewers': 0,
+                                'switch_episode': 0, 'silence_s': 10.0,
+                                'slot_timeout_s': 120.0, 'journal': '', 'viewers': 0,
                                 'alpha': 0.3, 'delta': 0.014}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'scenario': '',
                                 'next_scenario': '', 'switch_episode': 0, 'seed': 7}
@@ -425,7 +426,8 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
         'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
-        'alpha', 'delta', 'viewers', 'vehicle', 'budget', 'sitl_binary', 'sitl_speedup',
+        'slot_timeout_s', 'journal', 'alpha', 'delta', 'viewers', 'vehicle', 'budget',
+        'sitl_binary', 'sitl_speedup',
         'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
         'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'checkpoint_every',
         'init_checkpoint', 'views']
@@ -566,3 +568,46 @@ def test_respawn_restarts_up_to_the_retries(prefix, launch_file):
     out, err = io.StringIO(), io.StringIO()
     assert run(resolve(path), stdout=out, stderr=err, handle_signals=False) == 0
     assert out.getvalue().splitlines() == ['[finisher-1] done'] * 3
+
+
+def test_a_process_failing_at_start_up_ends_the_launch_with_its_reason(prefix, launch_file):
+    # A process that is not required, exiting 1 after a FATAL line (as a smog node whose
+    # parameters are bad): the launch ends at once, status 1, and says which and why.
+    path = launch_file('launch:\n' + node('talker') + '\n' + node('fatal') + '\n')
+    started = time.monotonic()
+    runner = subprocess.run([sys.executable, '-m', 'smog_bringup.launch_main', path],
+                            capture_output=True, text=True, timeout=30)
+    assert runner.returncode == 1, runner.stderr
+    assert time.monotonic() - started < 10
+    assert ('[ERROR] [launch]: process[fatal-2] failed: [FATAL] [FakeNode]: time_scale must be '
+            '>= 0, got -1.0') in runner.stderr.splitlines()
+    assert 'process[fatal-2] failed to start: shutting down launched system' in runner.stderr
+    assert '[talker-1] got SIGINT' in runner.stdout
+
+
+def test_a_process_failing_at_start_up_is_not_respawned(prefix, launch_file):
+    path = launch_file('launch:\n' + node('fatal', respawn="'true'") + '\n')
+    err = io.StringIO()
+    assert run(resolve(path), stdout=io.StringIO(), stderr=err, handle_signals=False) == 1
+    assert err.getvalue().count('process started with pid') == 1
+
+
+def test_a_required_process_with_respawn_comes_back_and_ends_the_launch_when_done(
+        prefix, launch_file, tmp_path):
+    # The assimilator with a journal: a crash respawns it, its finishing ends the launch.
+    path = launch_file('launch:\n' + node('talker') + '\n' + node(
+        'crash_once', on_exit='shutdown', respawn="'true'", respawn_max_retries=2,
+        env=f"[{{name: SMOG_MARK, value: '{tmp_path / 'mark'}'}}]") + '\n')
+    out, err = io.StringIO(), io.StringIO()
+    assert run(resolve(path), stdout=out, stderr=err, handle_signals=False) == 0, err.getvalue()
+    assert sorted(out.getvalue().splitlines()) == [
+        '[crash_once-2] crashing', '[crash_once-2] done', '[talker-1] got SIGINT',
+        '[talker-1] ready']
+    assert 'process[crash_once-2] was required: shutting down launched system' in err.getvalue()
+    # Its retries spent, a required process's crash ends the launch as a failure.
+    (tmp_path / 'mark').unlink()
+    spent = launch_file('launch:\n' + node('talker') + '\n' + node(
+        'crash_once', on_exit='shutdown', respawn="'true'", respawn_max_retries=0,
+        env=f"[{{name: SMOG_MARK, value: '{tmp_path / 'mark'}'}}]") + '\n', name='spent.yaml')
+    assert run(resolve(spent), stdout=io.StringIO(), stderr=io.StringIO(),
+               handle_signals=False) == 1

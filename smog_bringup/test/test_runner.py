@@ -3,11 +3,12 @@ with tiny executables (conftest.py) in place of the mission's nodes."""
 import io
 import signal
 import sys
+import threading
 import time
 
 import pytest
 
-from smog_bringup.runner import MissionRunner, RunnerTimeout, isolate_ros_graph
+from smog_bringup.runner import MissionRunner, Progress, RunnerTimeout, isolate_ros_graph
 
 TALKER = 'launch:\n- node: {pkg: fakepkg, exec: talker, output: screen}\n'
 
@@ -52,26 +53,81 @@ def test_arguments_are_passed_and_the_exit_status_returned(prefix, launch_file):
     assert 'unknown launch argument(s) nope' in wrong.output
 
 
-def test_a_silent_mission_is_stopped_by_the_stall_watchdog(prefix, launch_file):
+def _feed(progress, keys, stop, period=0.05):
+    """An observer's global states: keys, then the last one again and again (resends)."""
+    for key in keys:
+        progress.state(*key)
+        time.sleep(period)
+    while not stop.is_set():
+        progress.state(*keys[-1])
+        time.sleep(period)
+
+
+def test_a_mission_that_stops_making_progress_is_stopped_by_the_watchdog(prefix, launch_file):
+    progress, stop = Progress(), threading.Event()
+    feeder = threading.Thread(target=_feed, args=(progress, [(0, 0), (0, 1), (0, 2)], stop))
     runner = MissionRunner(launch_file=launch_file(TALKER))
+    feeder.start()
     started = time.monotonic()
     try:
         with pytest.raises(RunnerTimeout) as info:
-            runner.wait(stall_s=1.0, grace=10)   # progress: the last line of output
+            runner.wait(stall_s=1.0, progress=progress, grace=10)
     finally:
+        stop.set()
+        feeder.join()
         runner.kill()
     assert info.value.stalled and info.value.status == 0    # the talker ends on SIGINT
-    assert 'no progress for 1 s; stopped it (exit status 0)' in str(info.value)
-    assert '[talker-1] ready' in str(info.value)            # with the last output
+    assert info.value.reason == 'stalled at episode 0 step 2 for 1 s'
+    assert str(info.value).startswith('the mission stalled at episode 0 step 2 for 1 s; '
+                                      'stopped it (exit status 0). Last output:')
+    assert '[talker-1] got SIGINT' in runner.lines
     assert time.monotonic() - started < 10
-    # Progress the caller measures: never stalled while it says so.
-    busy = MissionRunner(launch_file=launch_file(TALKER))
+
+
+def test_progress_is_a_new_global_state_key():
+    clock = iter(range(100)).__next__
+    progress = Progress(clock)
+    assert (progress.since, progress.where()) == (0, 'before the first global state')
+    assert progress.state(0, 0) and progress.state(0, 1)
+    assert not progress.state(0, 1) and not progress.state(0, 0)    # repeats
+    assert progress.state(1, 0) and (progress.since, progress.at) == (3, (1, 0))
+    assert progress.where() == 'at episode 1 step 0'
+
+
+def test_without_an_observer_the_watchdog_watches_the_output(prefix, launch_file):
+    runner = MissionRunner(launch_file=launch_file(TALKER))
     try:
         with pytest.raises(RunnerTimeout) as info:
-            busy.wait(timeout=1.5, stall_s=0.5, progress=time.monotonic, grace=10)
+            runner.wait(stall_s=1.0, grace=10)
     finally:
+        runner.kill()
+    assert info.value.stalled and info.value.reason == 'stalled with no output for 1 s'
+    assert '[talker-1] ready' in str(info.value)            # with the last output
+    # Progress made all along: never stalled, the timeout ends it.
+    progress, stop = Progress(), threading.Event()
+    feeder = threading.Thread(target=_feed, args=(progress, [(0, t) for t in range(200)], stop))
+    busy = MissionRunner(launch_file=launch_file(TALKER))
+    feeder.start()
+    try:
+        with pytest.raises(RunnerTimeout) as info:
+            busy.wait(timeout=1.5, stall_s=0.5, progress=progress, grace=10)
+    finally:
+        stop.set()
+        feeder.join()
         busy.kill()
-    assert not info.value.stalled and 'did not finish within 1.5 s' in str(info.value)
+    assert not info.value.stalled and info.value.reason == 'did not finish within 1.5 s'
+
+
+def test_a_node_failing_at_start_up_is_named_with_its_reason(prefix, launch_file):
+    runner = MissionRunner(launch_file=launch_file(
+        'launch:\n- node: {pkg: fakepkg, exec: talker, output: screen}\n'
+        '- node: {pkg: fakepkg, exec: fatal, output: screen}\n'))
+    try:
+        assert runner.wait(timeout=30) == 1
+    finally:
+        runner.kill()
+    assert runner.failures() == [('fatal-2', '[FATAL] [FakeNode]: time_scale must be >= 0, '
+                                             'got -1.0')]
 
 
 def test_a_runner_that_does_not_stop_on_sigint_is_killed(prefix, launch_file, gone):

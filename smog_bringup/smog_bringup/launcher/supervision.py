@@ -3,11 +3,27 @@
 Each process runs in a session of its own, its stdout and stderr streamed line by line as
 ``[name-N] line``; SIGINT/SIGTERM/SIGHUP or the exit of a required process shut all down:
 SIGINT, then SIGTERM and SIGKILL after each process's timeouts.
+
+One addition to launch's rules (ours only; `ros2 launch` has no such rule): a process that
+exits non-zero on its own after writing a FATAL line (ROS 2's console format, ``[FATAL] [``)
+has failed to start, and ends the launch with status 1, whether it is required or not. That
+is how the supervisor knows a death belongs to start-up without a view of the mission: smog's
+nodes write ``[FATAL] [<Node>]: <why>`` and exit 1 exactly when they cannot be constructed
+(smog_common/spin.py: bad parameters or files), before they take part in it; a mission would
+otherwise fly on without the node, which will fail the same way if started again. A death
+without a FATAL line (a crash, a kill, a lost link) keeps launch's semantics: fatal only for
+a required process, and respawned when asked. The launch's log then says
+``[ERROR] [launch]: process[<name>] failed: <the FATAL line>`` (FAILED reads it back).
+
+A required process with respawn (the assimilator with a journal) that dies is respawned while
+its retries last, and ends the launch when it finishes (exit 0) or its retries are spent;
+`ros2 launch` runs both handlers and its shutdown wins, so there a crash ends the mission.
 """
 from __future__ import annotations
 
 import datetime
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -20,6 +36,12 @@ from typing import Optional
 from .actions import ProcessSpec, remove_params_files
 
 _POLL_S = 0.05
+
+# A FATAL line of ROS 2's console format (rcutils, and smog_common/spin.py), maybe coloured.
+_COLOUR = re.compile(r'\x1b\[[0-9;]*m')
+_FATAL = re.compile(r'\[FATAL\] \[')
+# The launch's line for a process that failed to start: the mission runner reads it back.
+FAILED = re.compile(r'\[ERROR\] \[launch\]: process\[(?P<name>[^\]]+)\] failed: (?P<why>.*)$')
 
 
 def _die_with_us():
@@ -60,6 +82,7 @@ class _Running:
         self.term_sent = self.kill_sent = False
         self.respawns = 0
         self.respawn_at: Optional[float] = None
+        self.fatal: Optional[str] = None      # its first FATAL line since it started
 
 
 class _Supervisor:
@@ -96,10 +119,13 @@ class _Supervisor:
         self.log_file = open(os.path.join(directory, 'launch.log'), 'a')
         self.log('INFO', 'launch', f'All log files can be found below {directory}')
 
-    def pump(self, pipe, name: str, screen, to_log: bool):
+    def pump(self, pipe, r: _Running, screen, to_log: bool):
         with pipe:
             for raw in iter(pipe.readline, b''):
-                text = f"[{name}] {raw.decode(errors='replace').rstrip(os.linesep)}"
+                line = raw.decode(errors='replace').rstrip(os.linesep)
+                if r.fatal is None and _FATAL.match(_COLOUR.sub('', line)):
+                    r.fatal = _COLOUR.sub('', line)
+                text = f'[{r.spec.name}] {line}'
                 self.write(screen, text)
                 if to_log:
                     self.write(self.log_file, text)
@@ -119,14 +145,14 @@ class _Supervisor:
             self.failed = True
             self.shutdown()
             return
-        r.sigint_at, r.term_sent, r.kill_sent = None, False, False
+        r.sigint_at, r.term_sent, r.kill_sent, r.fatal = None, False, False, None
         self.log('INFO', spec.name, f'process started with pid [{r.popen.pid}]')
         out_screen, out_log, err_screen, err_log = _ROUTES[spec.output]
         r.readers = [
             threading.Thread(target=self.pump, daemon=True, args=(
-                r.popen.stdout, spec.name, self.out if out_screen else None, out_log)),
+                r.popen.stdout, r, self.out if out_screen else None, out_log)),
             threading.Thread(target=self.pump, daemon=True, args=(
-                r.popen.stderr, spec.name, self.err if err_screen else None, err_log))]
+                r.popen.stderr, r, self.err if err_screen else None, err_log))]
         for reader in r.readers:
             reader.start()
 
@@ -176,23 +202,29 @@ class _Supervisor:
         else:
             self.log('ERROR', spec.name, f'process has died [pid {pid}, exit code {code}, '
                                          f"cmd '{' '.join(spec.cmd)}'].")
-        # A failure is a required process failing, or any process not ending cleanly on our
-        # SIGINT. Another process dying on its own is logged only, as ros2 launch does: the
-        # mission copes with a lost drone.
+        # A failure is a required process failing (for good: not respawned), a process
+        # failing to start (see the module's docstring), or any process not ending cleanly on
+        # our SIGINT. Another process dying on its own is logged only, as ros2 launch does:
+        # the mission copes with a lost drone.
         clean = code == 0 or (r.sigint_at is not None and not r.term_sent
                               and code in (-signal.SIGINT, 128 + signal.SIGINT))
-        if not clean and (spec.required or r.sigint_at is not None):
+        failed_to_start = code != 0 and r.sigint_at is None and r.fatal is not None
+        respawn = (spec.respawn and not failed_to_start and not self.shutting_down
+                   and not (spec.required and code == 0)
+                   and (spec.respawn_max_retries < 0 or r.respawns < spec.respawn_max_retries))
+        if not clean and not respawn and (spec.required or r.sigint_at is not None
+                                          or failed_to_start):
             self.failed = True
-        if self.shutting_down:
-            return
-        if spec.required:
-            self.log('INFO', 'launch',
-                     f'process[{spec.name}] was required: shutting down launched system')
-            self.shutdown()
-        elif spec.respawn and (spec.respawn_max_retries < 0
-                               or r.respawns < spec.respawn_max_retries):
+        if failed_to_start:
+            self.log('ERROR', 'launch', f'process[{spec.name}] failed: {r.fatal}')
+        if respawn:
             r.respawns += 1
             r.respawn_at = time.monotonic() + spec.respawn_delay
+        elif not self.shutting_down and (failed_to_start or spec.required):
+            why = 'failed to start' if failed_to_start else 'was required'
+            self.log('INFO', 'launch',
+                     f'process[{spec.name}] {why}: shutting down launched system')
+            self.shutdown()
 
     def on_signal(self, signum, frame):
         self.signals.append(signum)  # handled in the loop, outside the signal handler
@@ -259,11 +291,12 @@ def run(specs: Iterable[ProcessSpec], *, stdout=None, stderr=None,
         handle_signals: bool = True) -> int:
     """Start ``specs``, stream their output as ``[name-N] line``, and supervise them.
 
-    Ends when every process has exited; SIGINT/SIGTERM/SIGHUP, or the exit of a process with
-    on_exit: shutdown, shut all down (SIGINT, then SIGTERM and SIGKILL after the timeouts).
-    Returns 1 when a required (on_exit: shutdown) process failed, or when a process did not
-    end cleanly on our SIGINT (it needed SIGTERM/SIGKILL, or exited non-zero), or could not
-    be started; else 0. A process that is not required dying on its own is logged but, as
+    Ends when every process has exited; SIGINT/SIGTERM/SIGHUP, the exit of a process with
+    on_exit: shutdown, or a process failing to start (exiting non-zero after a FATAL line),
+    shut all down (SIGINT, then SIGTERM and SIGKILL after the timeouts).
+    Returns 1 when a required (on_exit: shutdown) process failed, a process failed to start,
+    did not end cleanly on our SIGINT (it needed SIGTERM/SIGKILL, or exited non-zero), or
+    could not be started; else 0. A process that is not required dying on its own is logged but, as
     with ros2 launch, does not fail the launch. Removes the params files resolving wrote.
     """
     supervisor = _Supervisor(list(specs), stdout or sys.stdout, stderr or sys.stderr)

@@ -1,0 +1,183 @@
+"""Replay a mission recording into the demo's summary and pictures.
+
+    python -m smog_bringup.replay RECORDING.mcap [--out DIR]
+
+`make demo` writes its own outputs with write_report() from its recording once it is closed,
+so a replay of the demo's mission.mcap writes the same summary.json, maps.png and
+convergence.png. What the numbers need besides the messages is in the recording itself:
+metadata record MISSION (the mission and the assimilator's parameters; written first, so a
+file cut short keeps it) and RUN (how it ran; written last). A recording without them (made
+by another recorder) is reported with the launch file's defaults, and says so.
+
+A damaged file (cut short, corrupt) is read as far as it goes: the report is made of the
+messages before the damage, and says how many were readable.
+
+Exit status: 0 for a whole recording of a whole mission; 1 when the file is damaged or not a
+recording, or the mission in it is incomplete (what could be written is written); 2 on bad
+arguments (a recording that does not exist).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable
+from typing import Optional
+
+from . import plots, report
+
+MISSION, RUN = 'smog_mission', 'smog_run'
+PREFIX = 'smog replay:'
+# The outputs, beside the recording's name in summary['files'].
+FILES = {'summary': 'summary.json', 'maps': 'maps.png', 'convergence': 'convergence.png'}
+
+
+class ReplayError(Exception):
+    """Nothing could be reported from the recording."""
+
+
+def mission_record(mission: dict, params: dict) -> dict[str, str]:
+    """Metadata record MISSION: the mission (mode, n_drones, episodes, seed, time_scale,
+    vehicle) and the assimilator's parameters."""
+    return {'json': json.dumps({'mission': mission, 'params': params})}
+
+
+def run_record(facts: dict) -> dict[str, str]:
+    """Metadata record RUN: how the mission ran (summary.json's facts in 'mission')."""
+    return {'json': json.dumps(facts)}
+
+
+def _record(tape: report.Tape, name: str):
+    try:
+        return json.loads(tape.metadata[name]['json'])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _whole(kind: dict, value) -> bool:
+    """value is a dict with every key of kind, of its type (int, number, str, list)."""
+    number = (int, float)
+    types = {int: int, float: number, str: str, list: list}
+    return isinstance(value, dict) and all(
+        k in value and isinstance(value[k], types[t]) and not isinstance(value[k], bool)
+        for k, t in kind.items())
+
+
+# What the report computes with, from MISSION's two parts.
+_MISSION = {'mode': str, 'n_drones': int, 'episodes': int, 'seed': int, 'time_scale': float,
+            'vehicle': str}
+_PARAMS = {'scenario': str, 'scheme': str, 'bias': str, 'alpha': float, 'delta': float,
+           'K': int, 'v0': float, 'budgets': list, 'n_drones': int, 'max_missed': int,
+           'seed': int}
+
+
+def _describe(tape: report.Tape, warn) -> tuple[Optional[dict], dict, dict]:
+    """(mission or None, params, facts) of a recording, from its metadata records."""
+    described, facts = _record(tape, MISSION), _record(tape, RUN)
+    described = described if isinstance(described, dict) else {}
+    mission, params = described.get('mission'), described.get('params')
+    if not _whole(_PARAMS, params):
+        from .demo import assimilator_parameters
+        warn(f'the recording has no whole {MISSION} metadata record (not written by the '
+             'demo?): reporting it with the launch file\'s defaults')
+        mission, params = None, assimilator_parameters({})
+    if not isinstance(facts, dict):
+        warn(f'the recording has no {RUN} metadata record (the mission did not end, or the '
+             'file is cut short): its run facts are left out')
+    return (mission if _whole(_MISSION, mission) and mission['episodes'] >= 0 else None,
+            params, facts if isinstance(facts, dict) else {})
+
+
+def _inferred(recording: report.Recording, params: dict) -> dict:
+    # A recording without MISSION: what its messages say.
+    ids = next((ep.ids for ep in recording.episodes.values()), ())
+    return {'mode': None, 'n_drones': len(ids), 'episodes': len(recording.episodes),
+            'seed': params['seed'], 'time_scale': None, 'vehicle': None}
+
+
+def write_report(recording_path: str, out: str,
+                 warn: Callable[[str], None] = lambda line: None) -> dict:
+    """summary.json, maps.png and convergence.png in ``out`` from a recording; the summary.
+
+    Raises OSError when the file cannot be opened, ReplayError when nothing of it can be
+    reported. The damage, the messages left out and the missing metadata go to warn(); what
+    the mission lacks is report.problems(summary)."""
+    from smog_drone_sim.plume import scenario_from
+    tape = report.read_recording(recording_path)
+    if not tape.read and not tape.metadata:
+        raise ReplayError(f'{recording_path} holds no readable message: not an MCAP '
+                          f'recording, or cut short at its start ({tape.damage})')
+    if tape.damage:
+        warn(f'{tape.damage}; reporting the {tape.read} message(s) read before it')
+    mission, params, facts = _describe(tape, warn)
+    try:
+        scenario = scenario_from(params['scenario'] or '')
+    except (OSError, ValueError) as exc:
+        raise ReplayError(f"the mission's scenario {params['scenario']!r}: {exc}") from None
+    recording = report.collect(tape.messages, scenario.grid,
+                               mission['episodes'] if mission else None,
+                               report.slot_limit(params, scenario.grid))
+    mission = dict(mission or _inferred(recording, params), scenario=scenario.name)
+    if recording.notes:
+        warn(f'left out {sum(recording.ignored.values())} recorded message(s) '
+             f'({", ".join(f"{k} {n}" for k, n in sorted(recording.ignored.items()))}):\n  '
+             + '\n  '.join(recording.notes[:10]))
+    summary = report.summarize(recording, scenario.truth, params, mission, facts)
+    summary['recording'] = {'messages_read': tape.read, 'damage': tape.damage}
+    written = ['summary'] + (['maps', 'convergence'] if summary['episodes'] else [])
+    summary['files'] = {'recording': os.path.basename(recording_path),
+                        **{k: FILES[k] for k in written}}
+    os.makedirs(out, exist_ok=True)
+    paths = {k: os.path.join(out, FILES[k]) for k in written}
+    for path in FILES.values():    # nothing stale from an earlier report can pass for this one
+        if os.path.exists(os.path.join(out, path)):
+            os.remove(os.path.join(out, path))
+    with open(paths['summary'], 'w') as f:
+        json.dump(summary, f, indent=1)
+    if summary['episodes']:
+        plots.draw(paths['maps'], paths['convergence'], recording, scenario.truth, summary)
+    return summary
+
+
+def listing(summary: dict, out: str) -> list[str]:
+    """A line per output written, as the demo and the replay print them."""
+    return [f'  {key:<12} {os.path.join(os.path.abspath(out), name)}'
+            for key, name in summary['files'].items() if key != 'recording']
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(
+        prog='smog-replay', description="Write a mission recording's summary.json and "
+        'pictures, as `make demo` writes them.')
+    p.add_argument('recording', help='the MCAP recording (e.g. out/demo/mission.mcap)')
+    p.add_argument('--out', default=os.path.join('out', 'replay'),
+                   help='output folder (default out/replay)')
+    a = p.parse_args(argv)
+    if not os.path.isfile(a.recording):
+        p.error(f'no recording {a.recording!r}')
+    return a
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+
+    def warn(line):
+        print(f'{PREFIX} warning: {line}', file=sys.stderr, flush=True)
+    try:
+        summary = write_report(args.recording, args.out, warn)
+    except (OSError, ReplayError) as exc:
+        print(f'{PREFIX} error: {exc}', file=sys.stderr)
+        return 1
+    gaps = report.problems(summary)
+    for line in gaps:
+        warn(line)
+    print(f"{PREFIX} {summary['recording']['messages_read']} messages read from "
+          f'{args.recording}')
+    print('\n'.join(listing(summary, args.out)))
+    print(report.result_line(summary['episodes']), flush=True)
+    return 1 if summary['recording']['damage'] or gaps else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
