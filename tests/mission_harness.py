@@ -11,7 +11,6 @@ from collections import defaultdict
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
 
 from smog_bringup.recorder import after_publishers
 from smog_bringup.runner import MissionRunner
@@ -66,11 +65,12 @@ class Observer:
 
     def _add(self, topic, msg):
         # Senders re-send until the protocol moves on (at-least-once): a re-send is the same
-        # message, recorded once unless `repeats`.
-        raw = serialize_message(msg)
+        # message, recorded once unless `repeats`. (Not by its CDR bytes: padding is not
+        # always zeroed; repr shows every field, NaN included.)
+        text = repr(msg)
         with self.lock:
-            if self.repeats or raw not in self.seen[topic]:
-                self.seen[topic].add(raw)
+            if self.repeats or text not in self.seen[topic]:
+                self.seen[topic].add(text)
                 self.log[topic].append(msg)
 
     def get(self, topic):

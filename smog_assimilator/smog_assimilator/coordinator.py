@@ -188,7 +188,7 @@ class Coordinator:
             return Verdict('stale' if o.episode < self.episode else 'future',
                            f'{key}: current episode is {self.episode}')
         if o.step != self.step:
-            if self._assimilated.get((i, o.step)) == o:  # a re-send that came late
+            if _same(self._assimilated.get((i, o.step)), o):  # a re-send that came late
                 return Verdict('duplicate', f'{key}: already assimilated')
             return Verdict('stale' if o.step < self.step else 'future',
                            f'{key}: current step is {self.step}')
@@ -197,7 +197,7 @@ class Coordinator:
         if i in self._skipped:
             return Verdict('stale', f'{key}: past the slot deadline, the slot goes on without it')
         if i in self._received:
-            same = self._received[i] == o or (self._received[i].landed and o.landed)
+            same = _same(self._received[i], o)
             return Verdict('duplicate' if same else 'invalid',
                            f'{key}: already received' + ('' if same else ' a different reading'))
         if not self.active[i]:
@@ -294,3 +294,8 @@ class Coordinator:
         self._heard = np.maximum(self._heard, now)  # a new slot: flight time starts now
         self._opened = now
         return outcome
+
+
+def _same(a: ObservationIn | None, b: ObservationIn) -> bool:
+    """The same report: equal fields, or both a landing (which senses nothing: ppm NaN)."""
+    return a is not None and (a == b or (a.landed and b.landed))
