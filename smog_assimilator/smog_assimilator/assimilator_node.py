@@ -42,6 +42,9 @@ from .journal import Journal, JournalError
 from .params import AssimilatorParams
 from .schedule import Schedule
 
+LINK_STATES = (DroneStatus.LINK_UNKNOWN, DroneStatus.LINK_OK, DroneStatus.LINK_DEGRADED,
+               DroneStatus.LINK_LOST)
+
 
 class AssimilatorNode(Node):
     def __init__(self):
@@ -73,7 +76,7 @@ class AssimilatorNode(Node):
         self.summary_path = p.summary_path
         self.summaries = []
         self.replaying = False
-        self.last_start = self.last_state = None
+        self.last_start = self.last_state = self.last_reward = None
         self.pending_begin = False  # replay ended between two episodes
 
         self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
@@ -89,8 +92,8 @@ class AssimilatorNode(Node):
                 f'/{drone}/{topics.OBSERVATION}', 'observation',
                 lambda m, d=drone: self.on_observation(m, d), speaker), qos.EVENTS)
             self.create_subscription(DroneStatus, *self.speakers.guard(
-                f'/{drone}/{topics.DRONE_STATUS}', 'status', self.on_status, speaker),
-                qos.STATUS)
+                f'/{drone}/{topics.DRONE_STATUS}', 'status',
+                lambda m, d=drone: self.on_status(m, d), speaker), qos.STATUS)
         self.publish_background()
         self.create_timer(0.05, self.check_silence)
         if not (p.resend_s >= 0 and np.isfinite(p.resend_s)):
@@ -200,7 +203,7 @@ class AssimilatorNode(Node):
             self.scenario = scenario
             self.publish_background()
             self.get_logger().info(f'episode {self.core.episode + 1}: scenario {scenario!r}')
-        self.pending_begin = False
+        self.pending_begin, self.last_reward = False, None
         plan = self.core.begin_episode(self._now(), nxt.start_cells)
         self._journal('begin', episode=plan.episode, start=plan.start_cells.tolist(),
                       evaluation=nxt.evaluation)
@@ -233,7 +236,10 @@ class AssimilatorNode(Node):
         self.started = True
         self.begin()
 
-    def on_status(self, msg: DroneStatus):
+    def on_status(self, msg: DroneStatus, topic_drone: str):
+        if msg.drone_id != topic_drone or msg.link_state not in LINK_STATES:
+            return self.refusals.refuse('invalid', 'status', f'drone {msg.drone_id!r}, link '
+                                        f'{msg.link_state} on /{topic_drone}/status')
         # A bridge still talks when its vehicle has gone silent: only a live link is news.
         if msg.link_state != DroneStatus.LINK_OK:
             return
@@ -289,6 +295,7 @@ class AssimilatorNode(Node):
                             team_reward=float(r.team_reward), drone_ids=list(self.ids),
                             rewards=r.rewards.tolist())
             m.header.stamp, m.header.frame_id = stamp, 'map'
+            self.last_reward = m
             self._publish(self.reward_pub, m)
         analysis = map_msg(self.grid, r.x_a, stamp, z=self.altitude)
         variance = map_msg(self.grid, r.variance, stamp, 'variance', 'ppm^2', z=self.altitude)
@@ -345,14 +352,15 @@ class AssimilatorNode(Node):
 
     def say_again(self):
         """A slot that waits may wait for what a listener refused or missed (a stranger on
-        the topic, a restart): say where the mission stands again; every listener takes a
-        repeat as a duplicate."""
+        the topic, a restart): say where the mission stands again (the background, the start,
+        the last reward and state); every listener takes a repeat as a duplicate."""
         now = self._now()
         if not self.started or self.finished or now - self.said_at < self.resend_s:
             return
         self.said_at = now
         self.background_pub.publish(self.background_msg)
-        for pub, msg in ((self.start_pub, self.last_start), (self.state_pub, self.last_state)):
+        for pub, msg in ((self.start_pub, self.last_start), (self.reward_pub, self.last_reward),
+                         (self.state_pub, self.last_state)):
             if msg is not None:
                 pub.publish(msg)
 

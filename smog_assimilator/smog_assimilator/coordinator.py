@@ -208,6 +208,12 @@ class Coordinator:
             return Verdict('invalid', f'{key}: start cell {o.cell}, planned {self.cells[i]}')
         if self.step > 0 and not o.landed and o.cell == self.cells[i]:
             return Verdict('invalid', f'{key}: a reading at the cell it was already in')
+        if o.landed and (o.cell != self.cells[i] or not math.isnan(o.ppm)
+                         or o.budget_remaining != self.budgets[i]):
+            # A landing senses nothing, where the drone is, and flies no budget.
+            return Verdict('invalid', f'{key}: a landing at cell {o.cell} with {o.ppm!r} ppm and '
+                                      f'{o.budget_remaining!r} m left; the drone is at cell '
+                                      f'{self.cells[i]} with {self.budgets[i]!r} m')
         if not o.landed and not (math.isfinite(o.ppm) and 0 <= o.ppm <= MAX_PPM):
             return Verdict('invalid', f'{key}: reading {o.ppm!r} ppm is not a concentration')
         if not (math.isfinite(o.budget_remaining)
@@ -219,12 +225,18 @@ class Coordinator:
     def _plausible(self, i: int, o: ObservationIn, key: str) -> Verdict:
         if o.landed:
             return Verdict('accepted')
+        # The budget is the distance flown; a real vehicle senses anywhere in its cell, so
+        # up to a cell's diagonal of slack.
+        d = float(self.grid.distance(self.cells[i], o.cell))
+        spent = self.budgets[i] - o.budget_remaining
+        if self.step > 0 and d > spent + self.grid.resolution * math.sqrt(2):
+            return Verdict('implausible', f'{key}: {d:g} m from cell {self.cells[i]} to '
+                                          f'{o.cell} on {spent:g} m of budget')
         limits = self.plausibility
         if o.ppm > limits.ppm_max:
             return Verdict('implausible', f'{key}: {o.ppm:g} ppm is above the sensor range '
                                           f'{limits.ppm_max:g} ppm')
         if limits.max_ppm_per_m and np.isfinite(self.ppm[i]):
-            d = float(self.grid.distance(self.cells[i], o.cell))
             if abs(o.ppm - self.ppm[i]) > limits.max_ppm_per_m * d:
                 return Verdict('implausible', f'{key}: {self.ppm[i]:g} -> {o.ppm:g} ppm over '
                                               f'{d:g} m, more than {limits.max_ppm_per_m:g} '

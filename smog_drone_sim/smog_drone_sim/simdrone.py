@@ -80,6 +80,9 @@ class SimDrone:
         if not len(ids) == len(start_cells) == len(budgets):
             return Rejection('invalid', f'episode {episode}: {len(ids)} drones, '
                                         f'{len(start_cells)} start cells, {len(budgets)} budgets')
+        if len(set(start_cells)) != len(start_cells):  # the env's starts are distinct
+            return Rejection('invalid', f'episode {episode}: start cells {list(start_cells)} '
+                                        'are not distinct')
         try:  # the whole fleet's plan, built aside: a bad start leaves the current episode as is
             fleet = Fleet(self.grid, list(budgets), self.speed, self.hover)
             fleet.reset(list(start_cells))
@@ -112,6 +115,8 @@ class SimDrone:
             return Rejection(kind, f'waypoint for step {step}, next step is {self.step + 1}')
         if self.fleet.landed[0]:
             return Rejection('landed', f'landed at step {self.last.step}')
+        if not land and not 0 <= cell < self.grid.n:  # no action at all: not flown
+            return Rejection('invalid', f'cell {cell} is off the {self.grid.n}-cell grid')
         return None
 
     def fly(self, episode: int, step: int, cell: int, land: bool) -> Reading | Rejection:
@@ -119,9 +124,9 @@ class SimDrone:
         refused = self.check(episode, step, cell, land)
         if refused is not None:
             return refused
-        # An impossible move lands the drone, as the env treats illegal actions and the budget
-        # rule treats unaffordable ones: the slot protocol goes on, the mistake is reported.
-        illegal = not land and not (0 <= cell < self.grid.n and cell != self.fleet.cells[0])
+        # Staying put lands the drone, as the env treats illegal actions and the budget rule
+        # treats unaffordable ones: the slot protocol goes on, the mistake is reported.
+        illegal = not land and cell == self.fleet.cells[0]
         res = self.fleet.step([LAND if land or illegal else int(cell)])
         self.step, self.order = step, _order(cell, land)
         return self._report(moved=bool(res.moved[0]), flight_s=res.slot_duration,

@@ -52,11 +52,11 @@ def test_orders_are_keyed_and_refused_like_the_simulated_drone():
     assert illegal.land and illegal.illegal
 
 
-@pytest.mark.parametrize('cell, land', [(0, True), (1, False), (100, False), (-1, False)])
+@pytest.mark.parametrize('cell, land', [(0, True), (1, False)])
 def test_forged_and_illegal_waypoints_land_and_report_nothing_sensed(cell, land):
     d = _started()
     d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
-    order = d.waypoint(0, 1, cell, land)  # a forged land, its own cell, off the grid
+    order = d.waypoint(0, 1, cell, land)  # a forged land, its own cell
     assert order.land and order.illegal == (not land) and d.pending is None
     r = d.landed_reading(order, (75.0, 25.0, 10.0))
     assert r.landed and math.isnan(r.ppm) and (r.cell, r.budget_remaining) == (1, 120.0)
@@ -65,6 +65,14 @@ def test_forged_and_illegal_waypoints_land_and_report_nothing_sensed(cell, land)
     assert d.plan.last is r
     unknown = d.landed_reading(d.force_land() or order, (math.nan,) * 3)
     assert unknown.landed and math.isnan(unknown.x) and unknown.cell == 1
+
+
+@pytest.mark.parametrize('cell', [100, -1])
+def test_an_off_grid_waypoint_is_refused_not_flown(cell):
+    d = _started()
+    d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
+    assert d.waypoint(0, 1, cell, False).kind == 'invalid' and d.pending is None
+    assert d.waypoint(0, 1, 11, False).cell == 11
 
 
 def test_waypoints_while_flying_are_judged_by_their_key():

@@ -50,7 +50,8 @@ def test_illegal_waypoint_lands_and_says_so():
     r = d.fly(0, 1, 10, False)  # the current cell is not a move
     assert r.illegal and r.landed and math.isnan(r.ppm)
     d = _drone()
-    assert d.fly(0, 1, 100, False).illegal
+    assert d.fly(0, 1, 100, False).kind == 'invalid'  # off the grid: no action, not flown
+    assert d.step == 0 and d.fly(0, 1, 11, False).cell == 11
 
 
 def test_noise_streams_match_the_env_per_drone():

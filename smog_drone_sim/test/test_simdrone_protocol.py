@@ -72,15 +72,24 @@ def test_a_forged_land_is_flown_reported_and_resent_until_the_slot_takes_it():
     assert d.sent[-2:] == [first, first] and forged not in d.sent[-2:]
 
 
-@pytest.mark.parametrize('cell', [10, 100, -1, 10**6])  # its own cell, off the grid
-def test_an_illegal_waypoint_lands_reports_nothing_sensed_and_is_resent(cell):
+def test_staying_put_lands_reports_nothing_sensed_and_is_resent():
     d = Drone()
     d.start(0)
-    r = d.waypoint(0, 1, cell)
+    r = d.waypoint(0, 1, 10)  # its own cell: the env's illegal action, a landing
     assert r.illegal
     _landed_honestly(r, 10, BUDGET)
     d.wait(1.0)
     assert d.sent[-1] is r and len(d.sent) == 3
+
+
+@pytest.mark.parametrize('cell', [100, -1, 10**6])
+def test_an_off_grid_waypoint_is_refused_and_the_genuine_one_flown(cell):
+    d = Drone()
+    start = d.start(0)
+    assert d.waypoint(0, 1, cell).kind == 'invalid'
+    assert d.core.step == 0 and d.sent == [start]
+    r = d.waypoint(0, 1, 11)
+    assert (r.cell, r.landed) == (11, False)
 
 
 def test_a_future_waypoint_is_not_flown_and_resends_nothing():

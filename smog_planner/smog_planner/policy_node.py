@@ -185,16 +185,25 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------ online training
     def on_rewards(self, m: RewardSplit):
-        if len(m.rewards) != len(m.drone_ids):
-            return self.refusals.refuse('invalid', 'reward split', f'{len(m.rewards)} rewards '
-                                        f'for {len(m.drone_ids)} drones')
-        if self.drone_id in m.drone_ids:
-            r = m.rewards[list(m.drone_ids).index(self.drone_id)]
-            if not math.isfinite(r):
-                return self.refusals.refuse('invalid', 'reward split', f'episode {m.episode} '
-                                            f'step {m.step}: reward {r!r}')
-            self.pairing.reward(m.episode, m.step, r)
-            self.advance()
+        what, key = 'reward split', (m.episode, m.step)
+        if len(m.rewards) != len(m.drone_ids) or self.drone_id not in m.drone_ids:
+            return self.refusals.refuse('invalid', what, f'{len(m.rewards)} rewards for '
+                                        f'{list(m.drone_ids)} (it must pay {self.drone_id})')
+        if m.scheme != self.params.scheme:
+            return self.refusals.refuse('invalid', what, f'scheme {m.scheme!r}, the mission '
+                                        f'splits by {self.params.scheme!r}')
+        # A slot's reward comes just before its state: the next step, or step 1 of the next
+        # episode.
+        last = self.gate.key
+        if last is not None and key > (last[0], last[1] + 1) and key != (last[0] + 1, 1):
+            return self.refusals.refuse('future', what, f'episode {m.episode} step {m.step}: '
+                                        f'the latest state is {last}')
+        r = m.rewards[list(m.drone_ids).index(self.drone_id)]
+        if not math.isfinite(r):
+            return self.refusals.refuse('invalid', 'reward split', f'episode {m.episode} '
+                                        f'step {m.step}: reward {r!r}')
+        self.pairing.reward(m.episode, m.step, r)
+        self.advance()
 
     def on_start(self, m: EpisodeStart):
         self.pairing.start(m.episode, m.evaluation)

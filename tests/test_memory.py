@@ -1,0 +1,128 @@
+"""20 consecutive episodes, 3 drones and 8 drones: no node's memory grows.
+
+Each node process's resident set (VmRSS of /proc/<pid>/status; pids from Mission.children())
+is sampled every 50 ms while the mission flies; an episode's figure is the largest sample
+taken while it ran. A node leaks if the median over episodes 16-20 exceeds the median over
+episodes 2-5 (1-based) by more than the tolerance.
+
+Tolerance, from measurement (this machine, 2 cores, Python 3.11, Fast DDS; budget 600 m, about
+8 slots per episode; SMOG_MEMORY_PRINT=1 prints every node's per-episode figures): on the tree
+of 15 Dec 2026 every node's RSS creeps up by a few KiB per episode, nearly monotonically
+(assimilator 108.6 -> 109.1 MiB over 20 episodes at 8 drones); the growth between the two
+medians was +46 to +224 KiB (largest: the assimilator, 8 drones) and the largest jump between
+two consecutive episodes 216 KiB (a policy, 8 drones). TOLERANCE_KIB = 512 KiB is over twice
+both: it flags a leak of about 37 KiB per episode or more (512 KiB over the 14 episodes between
+the windows' middles; ~5 KiB per slot, two or three 100-cell maps kept per slot) and stays
+clear of the creep and the allocator's noise; a smaller leak needs a longer run. The
+per-episode slope of a least-squares fit is printed too.
+"""
+from __future__ import annotations
+
+import os
+import statistics
+import threading
+import time
+
+import pytest
+from mission_harness import Mission, Observer
+
+TOLERANCE_KIB = 512
+EPISODES = 20
+EARLY = range(1, 5)    # episodes 2-5, 1-based
+LATE = range(15, 20)   # episodes 16-20
+
+
+def _rss_kib(pid):
+    try:
+        with open(f'/proc/{pid}/status') as f:
+            for line in f:
+                if line.startswith('VmRSS:'):
+                    return int(line.split()[1])
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None
+
+
+def _name(pid):
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            args = f.read().split(b'\0')
+    except FileNotFoundError:
+        return str(pid)
+    exe = os.path.basename(args[0].decode()) if args else '?'
+    for a in args:
+        a = a.decode()
+        if a.startswith('__ns:='):
+            return f'{a[6:].strip("/")}/{exe}'
+        if a.endswith(('/assimilator', '/views', '/drone', '/policy')):
+            exe = os.path.basename(a)
+    return exe
+
+
+class Sampler:
+    def __init__(self, observer, pids):
+        self.observer, self.pids = observer, pids
+        self.samples = {p: {} for p in pids}   # pid -> episode -> max RSS KiB
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        while not self.stop.is_set():
+            states = self.observer.get('/smog/global_state')
+            if states:
+                e = states[-1].episode
+                for p in self.pids:
+                    rss = _rss_kib(p)
+                    if rss is not None:
+                        self.samples[p][e] = max(self.samples[p].get(e, 0), rss)
+            time.sleep(0.05)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(5)
+
+
+@pytest.mark.parametrize('n_drones', [3, 8])
+def test_no_node_grows_over_20_episodes(n_drones):
+    observer = Observer(n_drones)
+    mission = Mission(n_drones=n_drones, episodes=EPISODES, seed=4, budget=600.0,
+                      time_scale=0.0)
+    sampler = None
+    try:
+        observer.wait_for(lambda o: o.get('/smog/global_state'), 120, 'the first state')
+        pids = mission.children()
+        assert len(pids) == 2 + 2 * n_drones, pids
+        names = {p: _name(p) for p in pids}
+        sampler = Sampler(observer, pids)
+        rc = mission.wait(600)
+    finally:
+        if sampler is not None:
+            sampler.close()
+        mission.kill()
+        observer.close()
+    assert rc == 0, mission.tail(40)
+    episodes = {s.episode for s in observer.get('/smog/global_state') if s.done}
+    assert episodes == set(range(EPISODES)), sorted(episodes)
+    report, grown = [], []
+    for p in pids:
+        per = sampler.samples[p]
+        early = [per[e] for e in EARLY if e in per]
+        late = [per[e] for e in LATE if e in per]
+        assert len(early) >= 3 and len(late) >= 3, (names[p], sorted(per))
+        steps = [abs(per[e + 1] - per[e]) for e in range(1, EPISODES - 1)
+                 if e in per and e + 1 in per]
+        growth = statistics.median(late) - statistics.median(early)
+        xs = [e for e in sorted(per) if e >= 1]
+        slope = statistics.linear_regression(xs, [per[e] for e in xs]).slope
+        report.append(f'{names[p]:>22}: episodes 2-5 median {statistics.median(early) / 1024:7.1f}'
+                      f' MiB, 16-20 median {statistics.median(late) / 1024:7.1f} MiB, growth '
+                      f'{growth:+7.0f} KiB ({slope:+.1f} KiB/episode), largest step between '
+                      f'episodes {max(steps, default=0)} KiB')
+        if os.environ.get('SMOG_MEMORY_PRINT'):
+            report.append('    ' + ' '.join(f'{e}:{per[e]}' for e in sorted(per)))
+        if growth > TOLERANCE_KIB:
+            grown.append(names[p])
+    print(f'\n{n_drones} drones, {EPISODES} episodes, RSS per node:\n' + '\n'.join(report))
+    assert not grown, f'memory grew by more than {TOLERANCE_KIB} KiB: {grown}\n' + \
+        '\n'.join(report)
