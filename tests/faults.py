@@ -482,8 +482,7 @@ CASES = [
          modes=('intruder',),
          note="the clean run's next EpisodeStart, while this episode runs: a drone the "
               'assimilator gave up on takes the next start mid-flight, so only identity tells'),
-    Case('es_bad_cell', ES, lambda c: _start(c, start_cells=[1, 999]), (DRONE0, INV),
-         quick=('trusted',)),
+    Case('es_bad_cell', ES, lambda c: _start(c, start_cells=[1, 999]), (DRONE0, INV)),
     Case('es_negative_budget', ES, lambda c: _start(c, budgets=[-5.0, BUDGET]), (DRONE0, INV)),
     Case('es_nan_budget', ES, lambda c: _start(c, budgets=[math.nan, math.nan]), (DRONE0, INV)),
     Case('es_length_mismatch', ES, lambda c: _start(c, start_cells=[3]), (DRONE0, INV)),

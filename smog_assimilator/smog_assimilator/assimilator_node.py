@@ -364,10 +364,10 @@ class AssimilatorNode(Node):
             if msg is not None:
                 pub.publish(msg)
 
-    def destroy_node(self):
+    def close(self):
+        """Teardown of its own, before the process ends (smog_common/spin.py)."""
         if self.journal is not None:
             self.journal.close()
-        return super().destroy_node()
 
     def publish_diagnostics(self):
         c = dict(self.core.counters, episode=self.core.episode, step=self.core.step,

@@ -1,15 +1,17 @@
 """The one way every smog node runs: Jazzy's shutdown idiom, and bad parameters as one line.
 
-    try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: destroy_node();
+    try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: close();
     rclpy.try_shutdown()   (no `with rclpy.init()`: that is newer than Jazzy)
 
-SIGINT is Python's own KeyboardInterrupt, not rclpy's signal handler: that handler shuts the
-context down from its own thread, and a node destroyed on the main thread meanwhile could
-hang in rcl_node_fini holding the GIL (seen about once in 40 missions: the launcher then had to
-SIGTERM it). Here teardown is one thread, in order: spin ends, the node is destroyed, the
-context is shut down.
+SIGINT is Python's own KeyboardInterrupt, not rclpy's signal handler (which shuts the context
+down from a thread of its own), so teardown is one thread, in order: spin ends, the node's own
+`close()` (a checkpoint, a journal, a MAVLink link), the context is shut down, and the process
+exits. The node is not destroyed one entity at a time: rcl_node_fini hung now and then after
+SIGINT (about once in 40 missions, with either signal handling), holding the GIL, until the
+launcher's SIGTERM; the process's end releases everything instead.
 """
 import faulthandler
+import os
 import signal
 import sys
 
@@ -42,6 +44,10 @@ def run(node_class, args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.destroy_node()
+        if node is not None and hasattr(node, 'close'):
+            node.close()
         rclpy.try_shutdown()
+    if node is not None:  # spun to its end: leave, not through rcl_node_fini (above)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)

@@ -165,9 +165,9 @@ class MavlinkBridgeNode(Node):
         self.diag_pub.publish(diagnostics_msg(f'mavlink_bridge {self.drone_id}', c, now,
                                               s.error or s.phase, level))
 
-    def destroy_node(self):
+    def close(self):
+        """Teardown of its own, before the process ends (smog_common/spin.py)."""
         self.vehicle.close()
-        super().destroy_node()
 
 
 def main(args=None):

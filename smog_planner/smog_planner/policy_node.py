@@ -293,12 +293,12 @@ class PolicyNode(Node):
         m.header.stamp = self.get_clock().now().to_msg()
         self.status_pub.publish(m)
 
-    def destroy_node(self):
+    def close(self):
+        """Teardown of its own, before the process ends (smog_common/spin.py)."""
         if self.online is not None:
             self.online.save()
             if getattr(self, 'writer', None) is not None:
                 self.writer.close()
-        return super().destroy_node()
 
     def publish_diagnostics(self):
         self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}',
