@@ -471,7 +471,7 @@ CASES = [
          (POLICY0, INV)),
     Case('gs_unknown_drones', GS, _gs(drone_ids=['drone_7', 'drone_8']), (POLICY0, INV)),
     # --- the background (policy drone_0) ---------------------------------------------------
-    Case('bg_wrong_size', BG, _bg(lambda v: v[:50]), (POLICY0, INV), quick=('trusted',)),
+    Case('bg_wrong_size', BG, _bg(lambda v: v[:50]), (POLICY0, INV)),
     Case('bg_nan', BG, _bg(lambda v: np.full_like(v, np.nan)), (POLICY0, INV)),
     Case('bg_negative', BG, _bg(lambda v: -v - 1.0), (POLICY0, INV)),
     Case('bg_other_grid', BG, _bg_other_grid, (POLICY0, INV)),
