@@ -7,19 +7,16 @@ Subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation aft
 import math
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
-from smog_common.resend import Resender
-from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
-from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+from smog_msgs.msg import DroneStatus, EpisodeStart, Waypoint
 
+from . import vehicle_topics
 from .kinematics import flight_position
 from .params import DroneParams
 from .plume import scenario_from
@@ -45,16 +42,7 @@ class DroneNode(Node):
                              p.sensor_noise_std, p.seed)
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
-        self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
-        self.resend = Resender(p.resend_s, self.obs_pub.publish)
-        self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-        speakers = Speakers(self, self.refusals, check=p.check_publishers)
-        self.create_subscription(EpisodeStart, *speakers.guard(
-            topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
-        self.create_subscription(Waypoint, *speakers.guard(
-            topics.WAYPOINT, 'waypoint', self.on_waypoint, policy(self.get_namespace())),
-            qos.EVENTS)
+        vehicle_topics.wire(self, p, self.refusals)
         self.create_timer(p.status_period_s, self.publish_status)
         if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
             self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))

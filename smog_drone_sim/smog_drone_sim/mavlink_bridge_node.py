@@ -10,18 +10,15 @@ since the vehicle's last heartbeat).
 import time
 from importlib.metadata import entry_points
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
-from smog_common.resend import Resender
-from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
-from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
+from smog_msgs.msg import DroneStatus, EpisodeStart, Waypoint
 
+from . import vehicle_topics
 from .bridge import BridgeDrone
 from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
 from .params import BridgeParams
@@ -64,16 +61,7 @@ class MavlinkBridgeNode(Node):
                                                      'stale_sample', 'no_position', 'off_map'))
         self.goal = 0  # the vehicle's goal id of the pending order
         self.link, self.recoveries, self.failure = 'never', 0, ''
-        self.obs_pub = self.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
-        self.resend = Resender(p.resend_s, self.obs_pub.publish)
-        self.status_pub = self.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-        speakers = Speakers(self, self.refusals, check=p.check_publishers)
-        self.create_subscription(EpisodeStart, *speakers.guard(
-            topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
-        self.create_subscription(Waypoint, *speakers.guard(
-            topics.WAYPOINT, 'waypoint', self.on_waypoint, policy(self.get_namespace())),
-            qos.EVENTS)
+        vehicle_topics.wire(self, p, self.refusals)
         self.create_timer(0.05, self.poll)
         self.create_timer(p.status_period_s, self.publish_status)
         self.vehicle.start()
