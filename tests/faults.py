@@ -800,7 +800,9 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             if mode == 'trusted':
                 forger.close()
         if not aborted:
-            rc = mission.wait(3 * refs[last].duration_s + 30)
+            # wait()'s timeout counts from the mission's start: give the sentinel its time.
+            rc = mission.wait(time.monotonic() - mission.started + 3 * refs[last].duration_s
+                              + 30)
         else:
             rc = None
     except Exception as exc:  # noqa: BLE001 -- reported per case

@@ -140,7 +140,8 @@ def _wait_step(rec, episode, step, timeout, what):
 
 def test_a_killed_drone_restarted_rejoins(tmp_path):
     """drone_1's process SIGKILLed in episode 1 and started again with the same command line:
-    it rejoins, every later episode is the clean run's, the mission ends 0."""
+    it rejoins (resuming the kill episode from the assimilator's record when it is back in
+    time), every later episode is the clean run's, the mission ends 0."""
     ref = reference('plan', 4)
     rec = Recorder(N)
     mission = Mission(**mission_args('plan', 4))
@@ -174,13 +175,20 @@ def test_a_killed_drone_restarted_rejoins(tmp_path):
     later = [e for e in (2, 3) if _same(_final_maps(rec, e), _ref_maps(ref, e))]
     rejoined = [o for o in rec.get('/drone_1/observation') if o.episode >= 2 and o.step >= 1]
     kill_episode = _same(_final_maps(rec, 1), _ref_maps(ref, 1))
-    ok = rc == 0 and later == [2, 3] and bool(rejoined)
+    # Back within silence_s it takes up the assimilator's record and the kill episode goes
+    # on as if nothing happened; later, it was lost for that episode (the latched states it
+    # resumes from then end with one where it is lost).
+    resumed = 'resumed flying from it' in out and 'resumed landed' not in out
+    ok = rc == 0 and later == [2, 3] and bool(rejoined) and kill_episode >= resumed
     _fault_row('drone_killed_restarted', ok, rc=rc, finish_s=f'{wall:.1f}',
-               reasons=f'later episodes equal: {later}; kill episode equal: {kill_episode}; '
-                       f'restarted drone readings in later episodes: {len(rejoined)}')
+               reasons=f'later episodes equal: {later}; resumed mid-episode: {resumed}; kill '
+                       f'episode equal: {kill_episode}; restarted drone readings in later '
+                       f'episodes: {len(rejoined)}')
     assert rc == 0, mission.tail(40)
     assert rejoined, f'the restarted drone_1 never reported again:\n{out[-2000:]}'
     assert later == [2, 3], f'episodes after the restart differ from the clean run: equal {later}'
+    assert kill_episode or not resumed, ('resumed mid-episode, but the kill episode differs:\n'
+                                         + out[-3000:])
 
 
 @pytest.fixture
@@ -188,8 +196,6 @@ def journal(tmp_path):
     return str(tmp_path / 'assimilator.journal')
 
 
-@pytest.mark.skipif(not FULL, reason='open defect: the kill episode differed in the CI run of '
-                    '27b277b (2 of 3 episodes equal); SMOG_FAULTS=full runs it')
 def test_the_assimilator_killed_mid_episode_goes_on_from_its_journal(journal):
     """journal:=PATH, respawn in the launch: the assimilator SIGKILLed at episode 1 step 2
     comes back, replays its journal, and the mission ends with the uninterrupted run's maps."""

@@ -265,6 +265,10 @@ class AssimilatorNode(Node):
     def check_silence(self):
         if not self.started or self.finished or self.core.ready():
             return
+        # Recovered from the journal, it hears the fleet again before it judges silence, as
+        # it does before episode 0: the drones' statuses wait for discovery of the new node.
+        if self.heard_ids != set(self.ids) and self._now() < self.startup_deadline:
+            return
         now, where = self._now(), f'episode {self.core.episode} step {self.core.step}'
         silent = self.core.silent(now)
         if silent:

@@ -76,7 +76,9 @@ class AssimilatorParams:
     viewers: int = param(0, 'extra global-state subscribers (recorders, viewers) episode 0 '
                          'waits for')
     startup_timeout_s: float = param(60.0, 'episode 0 starts after this long even if the '
-                                     'fleet is incomplete (with a warning)')
+                                     'fleet is incomplete (with a warning); recovered from '
+                                     'the journal, silence is judged once the whole fleet '
+                                     'is heard or this long after the start')
 
     def schedule(self) -> ScheduleConfig:
         return ScheduleConfig(episodes=self.episodes, steps=self.steps,

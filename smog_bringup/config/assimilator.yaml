@@ -36,4 +36,4 @@ assimilator:
     linger_s: 1.0              # after the last episode, keep publishing this long, then exit
     summary_path: ""           # write the per-episode summaries as JSON here
     viewers: 0                 # extra global-state subscribers (recorders, viewers) episode 0 waits for
-    startup_timeout_s: 60.0    # episode 0 starts after this long even if the fleet is incomplete (with a warning)
+    startup_timeout_s: 60.0    # episode 0 starts after this long even if the fleet is incomplete (with a warning); recovered from the journal, silence is judged once the whole fleet is heard or this long after the start

@@ -14,6 +14,15 @@ from smog_msgs.msg import Observation, PollutionMap
 from .grid import Grid
 
 FRAME_ID = 'map'
+# What a serialized map or state may carry besides its float32 cells: headers, names, units
+# and the per-drone arrays of a fleet of dozens.
+SLACK_BYTES = 1 << 16
+
+
+def max_message_bytes(cells: int, maps: int) -> int:
+    """The most bytes a serialized message of `maps` maps of `cells` cells can take: checked
+    on the raw bytes, before anything is allocated for the content."""
+    return 4 * maps * cells + SLACK_BYTES
 
 
 def map_msg(grid: Grid, values, stamp, quantity='concentration', unit='ppm', z=0.0,

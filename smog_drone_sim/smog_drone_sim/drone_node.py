@@ -1,20 +1,24 @@
 """drone: one simulated drone on the slot protocol (thin node over simdrone.SimDrone).
 
-Subscribes /smog/episode_start and <ns>/waypoint; publishes <ns>/observation after flying
-(real time x time_scale; 0 = as fast as possible), again every resend_s until the next flight
-(resend.Resender), and <ns>/status as a heartbeat.
+Subscribes /smog/episode_start and <ns>/waypoint, and /smog/global_state once an episode has
+started (a drone behind the assimilator's record takes it up: SimDrone.resume); publishes
+<ns>/observation after flying (real time x time_scale; 0 = as fast as possible), again every
+resend_s until the next flight (resend.Resender), and <ns>/status as a heartbeat.
 """
 import math
 import time
 
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
-from smog_common.convert import drone_id_from_namespace, observation_msg
+from smog_common import qos, topics
+from smog_common.convert import drone_id_from_namespace, max_message_bytes, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
+from smog_common.speakers import ASSIMILATOR
 from smog_common.spin import run
-from smog_msgs.msg import DroneStatus, EpisodeStart, Waypoint
+from smog_msgs.msg import DroneStatus, EpisodeStart, GlobalState, Waypoint
 
 from . import vehicle_topics
 from .kinematics import flight_position
@@ -40,8 +44,9 @@ class DroneNode(Node):
             self.scenarios[p.next_scenario] = changed.truth
         self.core = SimDrone(self.drone_id, scenario.grid, scenario.truth, p.speed, p.hover_s,
                              p.sensor_noise_std, p.seed)
-        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal'))
+        self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'resumed'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
+        self.state_sub = None
         vehicle_topics.wire(self, p, self.refusals)
         self.create_timer(p.status_period_s, self.publish_status)
         if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
@@ -57,6 +62,41 @@ class DroneNode(Node):
             return
         self.land_flight()
         self.publish_reading(out)
+        # Not before: episode 0 starts once the policies (and viewers) subscribe the state,
+        # and a drone must not stand in for one of them. Serialized (raw): the size is
+        # checked before anything is allocated.
+        if self.state_sub is None:
+            self.state_sub = self.create_subscription(GlobalState, *self.speakers.guard(
+                topics.GLOBAL_STATE, 'global state', self.on_state, ASSIMILATOR), qos.EVENTS,
+                raw=True)
+
+    def on_state(self, raw: bytes):
+        limit = max_message_bytes(self.core.grid.n, 2)
+        if len(raw) > limit:
+            return self.refusals.refuse('oversize', 'global state', f'{len(raw)} bytes, more '
+                                        f'than the {limit} of this grid\'s maps')
+        try:
+            m = deserialize_message(raw, GlobalState)
+        except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
+            return self.refusals.refuse('invalid', 'global state', str(e))
+        if self.flight is not None or not self.core.behind(m.episode, m.step):
+            return
+        what = f'global state (episode {m.episode}, step {m.step})'
+        try:
+            ids = list(m.drone_ids)
+            if not len(ids) == len(m.positions) == len(m.budgets) == len(m.active):
+                raise ValueError(f'{len(ids)} drones, {len(m.positions)} positions, '
+                                 f'{len(m.budgets)} budgets, {len(m.active)} active flags')
+            i = ids.index(self.drone_id)
+            cell = self.core.grid.cell_of(m.positions[i].x, m.positions[i].y)
+            self.core.resume(m.episode, m.step, cell, float(m.budgets[i]), not m.active[i])
+        except ValueError as e:
+            return self.refusals.refuse('invalid', what, str(e))
+        self.resend.drop()
+        self.refusals.count('resumed')
+        how = 'flying' if m.active[i] else 'landed (lost or landed in the record)'
+        self.get_logger().warn(f'{what}: behind the assimilator\'s record, resumed {how} from '
+                               f'it at cell {cell} with {m.budgets[i]:.1f} m left')
 
     def land_flight(self):
         """Forget the flight in progress (a new episode, or arrival) and its timer."""

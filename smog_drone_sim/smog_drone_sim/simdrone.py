@@ -96,6 +96,32 @@ class SimDrone:
         self.episode, self.step = episode, 0
         return self._report(moved=True, flight_s=0.0)
 
+    def behind(self, episode: int, step: int) -> bool:
+        """Whether the assimilator's record at (episode, step) is ahead of this drone."""
+        return self.fleet is not None and episode == self.episode and step > self.step
+
+    def resume(self, episode: int, step: int, cell: int, budget: float, landed: bool) -> None:
+        """Take up the assimilator's record of this drone at (episode, step) when the drone
+        is behind it: restarted mid-episode (the re-sent start put it back at step 0) or
+        skipped for slots whose waypoints it never got. Without it such a drone refuses every
+        later waypoint as 'future' and the slot waits for it until its deadline. A record it
+        cannot take is ValueError.
+
+        The record is the authority: a simulated drone that lost its memory is put where the
+        assimilator last accepted it, with that budget. Sensor noise restarts its stream.
+        """
+        if not self.behind(episode, step):
+            raise ValueError(f'episode {episode} step {step} is not ahead of the drone '
+                             f'(episode {self.episode} step {self.step})')
+        if not 0 <= cell < self.grid.n:
+            raise ValueError(f'cell {cell} is off the {self.grid.n}-cell grid')
+        if not 0.0 <= budget <= self.fleet.b_max[0]:
+            raise ValueError(f'budget {budget} m is outside [0, {self.fleet.b_max[0]}]')
+        self.fleet.cells[0], self.fleet.budgets[0] = cell, budget
+        self.fleet.landed[0] = self.fleet.landed[0] or landed
+        self.step, self.order = step, 'resumed'
+        self._report(moved=False, flight_s=0.0)
+
     def check(self, episode: int, step: int, cell: int, land: bool) -> Rejection | None:
         """Why waypoint (episode, step) cannot be flown now, or None if it can."""
         if self.fleet is None:
@@ -108,6 +134,8 @@ class SimDrone:
                 return Rejection('invalid', f'step {step} is the episode start, not a waypoint')
             if self.order == _order(cell, land):
                 return Rejection('duplicate', f'step {step} already flown')
+            if self.order == 'resumed':
+                return Rejection('stale', f'step {step} taken from the assimilator\'s record')
             # A refused waypoint never displaces the one flown with its key.
             return Rejection('invalid', f'step {step} already flown to another waypoint')
         if step != self.step + 1:

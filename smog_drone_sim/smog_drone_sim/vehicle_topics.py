@@ -11,12 +11,12 @@ from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 def wire(node, params, refusals):
     """Publishers and guarded subscriptions of a vehicle node (on_start, on_waypoint); sets
-    node.obs_pub, node.resend, node.status_pub and node.diag_pub."""
+    node.obs_pub, node.resend, node.status_pub, node.diag_pub and node.speakers."""
     node.obs_pub = node.create_publisher(Observation, topics.OBSERVATION, qos.EVENTS)
     node.resend = Resender(params.resend_s, node.obs_pub.publish)
     node.status_pub = node.create_publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
     node.diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-    speakers = Speakers(node, refusals, check=params.check_publishers)
+    node.speakers = speakers = Speakers(node, refusals, check=params.check_publishers)
     node.create_subscription(EpisodeStart, *speakers.guard(
         topics.EPISODE_START, 'episode start', node.on_start, ASSIMILATOR), qos.LATEST)
     node.create_subscription(Waypoint, *speakers.guard(

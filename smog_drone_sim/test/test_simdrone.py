@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from smog_common.grid import Grid
 from smog_drone_sim.simdrone import Reading, Rejection, SimDrone
@@ -75,3 +76,32 @@ def test_noise_differs_between_episodes():
     d = _drone(noise_std=2.0, seed=7)
     first = d.last.ppm
     assert d.start(1, ['drone_0', 'drone_1'], [0, 10], [120.0, 160.0]).ppm != first
+
+
+def test_a_drone_behind_the_record_resumes_from_it_and_flies_on():
+    """Restarted mid-episode, the re-sent start puts the drone at step 0: the assimilator's
+    record at step 2 puts it where the record says, and it flies step 3 from there."""
+    d = _drone()
+    assert d.behind(0, 2) and not d.behind(0, 0) and not d.behind(1, 2)
+    d.resume(0, 2, 12, 60.0, False)
+    assert (d.step, d.last.cell, d.last.budget_remaining) == (2, 12, 60.0)
+    assert math.isnan(d.last.ppm) and not d.behind(0, 2)
+    assert d.fly(0, 2, 13, False).kind == 'stale'   # the step taken from the record
+    assert d.fly(0, 4, 13, False).kind == 'future'
+    r = d.fly(0, 3, 13, False)
+    assert (r.step, r.cell, r.ppm, r.budget_remaining) == (3, 13, 13.0, 10.0)
+
+
+def test_a_record_not_ahead_or_not_takeable_changes_nothing():
+    d = _drone()
+    d.fly(0, 1, 11, False)
+    before = d.last
+    with pytest.raises(ValueError, match='not ahead'):
+        d.resume(0, 1, 12, 60.0, False)
+    with pytest.raises(ValueError, match='off the 100-cell grid'):
+        d.resume(0, 2, 100, 60.0, False)
+    with pytest.raises(ValueError, match='budget'):
+        d.resume(0, 2, 12, 161.0, False)
+    assert d.last is before and d.step == 1
+    d.resume(0, 2, 11, 110.0, True)   # lost or landed in the record: it stays down
+    assert d.fly(0, 3, 12, False).kind == 'landed'

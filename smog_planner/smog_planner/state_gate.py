@@ -31,12 +31,9 @@ from functools import cached_property
 
 import numpy as np
 
+from smog_common.convert import max_message_bytes
 from smog_common.diagnostics import Verdict
 from smog_common.grid import Grid
-
-# What a serialized map or state may carry besides its float32 cells: headers, names, units
-# and the per-drone arrays of a fleet of dozens.
-SLACK_BYTES = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -105,7 +102,7 @@ class StateGate:
 
     def max_bytes(self, maps: int) -> int:
         """The most bytes a serialized message of `maps` maps of the known grid can take."""
-        return 4 * maps * self.max_cells_now + SLACK_BYTES
+        return max_message_bytes(self.max_cells_now, maps)
 
     # ------------------------------------------------------------------------ states
     def judge(self, s: StateIn) -> Verdict:
