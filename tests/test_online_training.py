@@ -29,13 +29,12 @@ def _watch(n):
     return watched + [(f'/drone_{i}/learner', LearnerStatus, status) for i in range(n)]
 
 
-@pytest.fixture(scope='module')
-def online_run(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp('online')
-    observer = Observer(N, _watch(N), name='online_observer')
+def _fly(run_dir, name, **over):
+    """A training mission over ROS 2 with its observer, to the end."""
+    observer = Observer(N, _watch(N), name=f'{name}_observer')
     mission = Mission(n_drones=N, mode='train', seed=SEED, budget=BUDGET, steps=STEPS,
-                      eval_every=100, eval_episodes=2, run_dir=str(run_dir), preset='quick',
-                      checkpoint_every=50)
+                      eval_every=100, eval_episodes=2, run_dir=str(run_dir),
+                      checkpoint_every=50, **over)
     try:
         assert mission.wait(300) == 0, mission.output[-4000:]
     finally:
@@ -43,6 +42,18 @@ def online_run(tmp_path_factory):
         observer.close()
     assert 'Traceback' not in mission.output, mission.output[-4000:]
     return run_dir, observer, mission
+
+
+@pytest.fixture(scope='module')
+def online_run(tmp_path_factory):
+    return _fly(tmp_path_factory.mktemp('online'), 'online', preset='quick')
+
+
+@pytest.fixture(scope='module')
+def cells_run(tmp_path_factory):
+    """DA-IQL-Cells: its drones choose in turn, each from its teammates' waypoints."""
+    return _fly(tmp_path_factory.mktemp('cells'), 'cells', preset='cells_quick',
+                scheme='difference_bounded')
 
 
 def _training_actions(observer):
@@ -56,8 +67,10 @@ def _training_actions(observer):
     return evaluation, by_key
 
 
-def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_path):
-    run_dir, observer, _ = online_run
+def _same_computation(run, tmp_path, name, **mission):
+    """The ROS run's training actions, step by step, and final networks are the in-process
+    trainer's on the same configuration."""
+    run_dir, observer, _ = run
     evaluation, flown = _training_actions(observer)
     episodes = sorted(evaluation)
     assert [evaluation[e] for e in episodes[:3]] == [True, True, False]  # untrained first
@@ -68,18 +81,18 @@ def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_
     total = ros_nets[0].env_step
     assert total >= STEPS and all(n.env_step == total for n in ros_nets)
 
-    cfg = preset('quick', mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=SEED),
+    cfg = preset(name, mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=SEED, **mission),
                  seed=SEED, eval_every=100, eval_episodes=2, out=str(tmp_path / 'offline'),
                  baselines=False, total_steps=total)
     trainer = Trainer.fresh(cfg, log=lambda s: None)
-    acted = []
-    act = trainer.learner.act
+    team, acted = trainer.setup.team, []
+    step = team.step
 
-    def spy(obs, masks, live=None):
-        actions, eps = act(obs, masks, live)
+    def spy(actions):  # the joint action of every learner, however it was chosen
+        live = team.live()
         acted.append({i: int(a) for i, a in enumerate(actions) if live[i]})
-        return actions, eps
-    trainer.learner.act = spy
+        return step(actions)
+    team.step = spy
     t = 0
     while trainer.steps < total:
         episode = trainer.state.episodes
@@ -94,6 +107,14 @@ def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_
         assert net.train_step == offline.train_step > 0
         for ours, theirs in zip(net.params, offline.params):
             torch.testing.assert_close(ours[0], theirs[i], rtol=0, atol=1e-5)
+
+
+def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_path):
+    _same_computation(online_run, tmp_path, 'quick')
+
+
+def test_cell_feature_learners_choose_in_turn_over_topics_as_in_process(cells_run, tmp_path):
+    _same_computation(cells_run, tmp_path, 'cells_quick', scheme='difference_bounded')
 
 
 def test_checkpoints_fly_greedy_and_status_is_published(online_run):

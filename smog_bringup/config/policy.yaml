@@ -11,7 +11,7 @@
     delta: 0.014                 # greedy_variance*: correlation decay, 1/m
     v0: 0.0                      # greedy_variance*: observation-error variance, ppm^2
     device: cpu                  # cpu or cuda
-    preset: quick                # train: the C51 settings of this offline-trainer preset (quick, paper; not cells, whose drones choose in turn)
+    preset: quick                # train: the C51 settings of this offline-trainer preset (quick, paper, cells, cells_quick: drones choose in turn, from their teammates' waypoints)
     run_dir: ""                  # train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there
     checkpoint_every: 1000       # train: env steps between checkpoints (also one before every evaluation block)
     init_checkpoint: ""          # train: start from this C51 checkpoint (its row for this drone) instead of fresh weights

@@ -117,7 +117,11 @@ launch:
 - arg:
     name: preset
     default: quick
-    description: 'mode train: the C51 settings of this offline-trainer preset (quick, paper)'
+    description: 'mode train: the C51 settings of this offline-trainer preset (quick, paper, cells, cells_quick)'
+- arg:
+    name: scheme
+    default: difference
+    description: 'The team reward split (credit assignment): equal_split, difference, difference_bounded (the cells presets train on it), gt_equal_split, gt_difference'
 - arg:
     name: checkpoint_every
     default: '1000'
@@ -147,6 +151,7 @@ launch:
     - from: $(find-pkg-share smog_bringup)/config/assimilator.yaml
     - {name: n_drones, value: $(var n_drones)}
     - {name: budgets, value: "$(eval '[float($(var budget))]')"}
+    - {name: scheme, value: "'$(var scheme)'"}
     - {name: episodes, value: $(var episodes)}
     - {name: steps, value: $(var steps)}
     - name: eval_every
@@ -237,6 +242,7 @@ launch:
         - {name: seed, value: $(var seed)}
         - {name: budget, value: "$(eval 'float($(var budget))')"}
         - {name: preset, value: "'$(var preset)'"}
+        - {name: scheme, value: "'$(var scheme)'"}
         - {name: run_dir, value: "'$(var run_dir)'"}
         - {name: checkpoint_every, value: $(var checkpoint_every)}
         - {name: init_checkpoint, value: "'$(var init_checkpoint)'"}

@@ -2,11 +2,14 @@
 against training from scratch and against the frozen checkpoint, on the new plume.
 
     python smog_planner/benchmarks/adapt_plume.py [--source-steps 20000] [--steps 4000]
+    python smog_planner/benchmarks/adapt_plume.py --preset cells [--steps 6000]
     python smog_planner/benchmarks/adapt_plume.py --quick     # CI size
 
 Old plume: the FFT07 surrogate (wind from 240 deg); new plume: the same releases under a
-wind from --wind (default 300 deg), background made from it as for any mission. The source
-checkpoint is trained here (quick preset, learner seed 0) unless --source FILE is given. On
+wind from --wind (default 300 deg), background made from it as for any mission. With the
+paper's network (--preset quick, 3 x 500 m) the source checkpoint is trained here (learner
+seed 0) unless --source FILE is given. With --preset cells (DA-IQL-Cells, 3 x 2000 m) the
+source is the shipped checkpoint, trained on the family's training plumes. On
 the new plume, per learner seed 1..--seeds: 'online' = online training from the source
 checkpoint (Learner.from_checkpoint: its weights and optimiser, an empty replay buffer),
 'scratch' = training from fresh weights, 'frozen' = the source checkpoint flown greedily
@@ -16,28 +19,31 @@ mission measures: `make mission ARGS="mode:=train scenario:=fft07:wind_from=300
 init_checkpoint:=FILE ..."`. Writes adapt.csv, adapt.md and adapt.png in --out.
 """
 import argparse
+import dataclasses
 import os
 import tempfile
 
 import numpy as np
 
 from smog_common.atomic import write_atomic
-from smog_common.mission import MissionConfig
 from smog_planner.c51 import BatchedC51
 from smog_planner.train import Trainer, read_metrics
 from smog_planner.train_config import preset
 
-N, BUDGET = 3, 500.0
+N = 3
+BUDGET = {'quick': 500.0, 'cells': 2000.0}   # m per drone: each preset's mission
+SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'checkpoints', 'da-iql-cells-3x2000.pt')
 
 
-def run(out, steps, seed, every, episodes, scenario='', init=''):
+def run(out, steps, seed, every, episodes, scenario='', init='', name='quick', budget=None):
     """(steps of this run, eval MAE) of one training run; a run from a checkpoint goes on
     counting from the checkpoint's steps, so its curve is shifted back to start at 0."""
     start = BatchedC51.load(init).env_step if init else 0
-    cfg = preset('quick', mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=0),
-                 seed=seed, total_steps=start + steps, eval_every=every, eval_episodes=episodes,
-                 baselines=False, checkpoint_every=10 ** 9, out=out, scenario=scenario,
-                 init_checkpoint=init)
+    mission = dataclasses.replace(preset(name).mission, n_drones=N,
+                                  budgets=budget or BUDGET[name], seed=0)
+    cfg = preset(name, mission=mission, seed=seed, total_steps=start + steps,
+                 eval_every=every, eval_episodes=episodes, baselines=False,
+                 checkpoint_every=10 ** 9, out=out, scenario=scenario, init_checkpoint=init)
     Trainer.fresh(cfg, overwrite=True, log=lambda s: None).run()
     rows = read_metrics(os.path.join(out, 'metrics.csv'))
     return (np.array([r['step'] for r in rows]) - start,
@@ -46,23 +52,29 @@ def run(out, steps, seed, every, episodes, scenario='', init=''):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--source', default='', help='checkpoint trained on the old plume')
+    ap.add_argument('--preset', choices=sorted(BUDGET), default='quick',
+                    help='the learner: the paper network (quick) or DA-IQL-Cells (cells)')
+    ap.add_argument('--budget', type=float, default=0.0,
+                    help=f'm per drone (default: the preset\'s, {BUDGET})')
+    ap.add_argument('--source', default='', help='checkpoint trained on the old plume '
+                    '(--preset cells: the shipped checkpoint)')
     ap.add_argument('--source-steps', type=int, default=20000)
     ap.add_argument('--steps', type=int, default=4000)
     ap.add_argument('--eval-every', type=int, default=500)
     ap.add_argument('--eval-episodes', type=int, default=10)
     ap.add_argument('--seeds', type=int, default=3)
     ap.add_argument('--wind', type=float, default=300.0)
-    ap.add_argument('--out', default='docs/results/adapt-plume')
+    ap.add_argument('--out', default='', help='default docs/results/adapt-plume[-cells]')
     ap.add_argument('--quick', action='store_true', help='tiny sizes (CI)')
     a = ap.parse_args(argv)
     if a.quick:
         a.source_steps, a.steps, a.eval_every, a.eval_episodes, a.seeds = 300, 200, 100, 2, 1
-    label = 'quick' if a.quick else 'full'
+    label = ('quick' if a.quick else 'full') + ('' if a.preset == 'quick' else f', {a.preset}')
     new = f'fft07:wind_from={a.wind:g}'
     work = tempfile.mkdtemp(prefix='adapt_plume_')
+    a.out = a.out or 'docs/results/adapt-plume' + ('' if a.preset == 'quick' else '-' + a.preset)
     os.makedirs(a.out, exist_ok=True)
-    source = a.source
+    source = a.source or (SHIPPED if a.preset == 'cells' else '')
     if not source:
         print(f'adapt_plume ({label}): training the source checkpoint on the old plume, '
               f'{a.source_steps} steps ...', flush=True)
@@ -74,7 +86,7 @@ def main(argv=None):
             print(f'adapt_plume ({label}): {arm}, learner seed {seed} ...', flush=True)
             arms[arm].append(run(os.path.join(work, f'{arm}{seed}'), a.steps, seed,
                                  a.eval_every, a.eval_episodes, new,
-                                 source if arm == 'online' else ''))
+                                 source if arm == 'online' else '', a.preset, a.budget))
     steps = arms['scratch'][0][0]
     curves = {arm: np.array([np.interp(steps, s, m) for s, m in runs])
               for arm, runs in arms.items()}
@@ -92,11 +104,16 @@ def main(argv=None):
     target = curves['scratch'].mean(0)[-1]
     auc = {arm: float(np.trapezoid(c.mean(0), steps) / (steps[-1] - steps[0]))
            for arm, c in curves.items()}
+    if a.preset == 'cells' and not a.source:
+        old = 'the training plumes of the family'
+        origin = f'the shipped {os.path.basename(SHIPPED)}'
+    else:
+        old = 'FFT07 surrogate, wind from 240 deg'
+        origin = a.source or f'trained here, {a.source_steps} steps on the old plume'
     summary = (
         f'# Adapting to a changed plume ({label})\n\n'
-        f'Old plume: FFT07 surrogate, wind from 240 deg; new: wind from {a.wind:g} deg. 3 drones, '
-        f'quick preset, {BUDGET:g} m. Source checkpoint: '
-        f'{a.source or f"trained here, {a.source_steps} steps on the old plume"}. '
+        f'Old plume: {old}; new: FFT07 surrogate, wind from {a.wind:g} deg. {N} drones, '
+        f'{a.preset} preset, {a.budget or BUDGET[a.preset]:g} m. Source checkpoint: {origin}. '
         f'Learner seeds 1..{a.seeds}; greedy evaluation on {a.eval_episodes} held-out episodes '
         f'every {a.eval_every} steps; MAE(x_a) in ppm, mean +- std over seeds.\n\n'
         f'| arm | step 0 | step {steps[len(steps) // 2]:.0f} | step {steps[-1]:.0f} | '
@@ -108,7 +125,10 @@ def main(argv=None):
         + f'| frozen | {frozen.mean():.4g} | {frozen.mean():.4g} | {frozen.mean():.4g} | '
           f'{frozen.mean():.4g} | - |\n\n'
         f'Command: `python smog_planner/benchmarks/adapt_plume.py'
-        f'{" --quick" if a.quick else ""}`\n')
+        f'{" --quick" if a.quick else ""}'
+        f'{"" if a.preset == "quick" else " --preset " + a.preset}'
+        f'{f" --budget {a.budget:g}" if a.budget else ""}'
+        f'{f" --steps {a.steps}" if a.steps != 4000 and not a.quick else ""}`\n')
     write_atomic(os.path.join(a.out, 'adapt.md'), summary)
 
     import matplotlib
@@ -122,7 +142,7 @@ def main(argv=None):
     ax.axhline(frozen.mean(), color='k', ls=':', label='frozen source checkpoint')
     ax.set_xlabel('training steps on the new plume')
     ax.set_ylabel('eval MAE(x_a) (ppm)')
-    ax.set_title(f'Adapting to a wind turned 240 -> {a.wind:g} deg ({label})', fontsize=10)
+    ax.set_title(f'Adapting to FFT07 under a wind from {a.wind:g} deg ({label})', fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -80,18 +80,21 @@ class OnlineLearner:
 
     # ---------------------------------------------------------------- slots
     def slot(self, episode: int, step: int, evaluation: bool, obs: np.ndarray,
-             mask: np.ndarray, active: bool, reward: Optional[float], done: bool
-             ) -> Optional[int]:
+             mask: np.ndarray, active: bool, reward: Optional[float], done: bool,
+             act_obs: Optional[np.ndarray] = None) -> Optional[int]:
         """State `step` of `episode` for this drone (its observation, legal actions, whether it
         is active, its reward for the slot that led here, whether the episode is over);
-        returns the action to fly next, or None."""
+        returns the action to fly next, or None. act_obs: what it chooses from, when that
+        differs from the observation (a cell-feature learner's, given the picks of the drones
+        before it: features.act_in_turn); obs stays the previous transition's next one."""
         obs = np.asarray(obs, np.float32)
+        act_obs = obs if act_obs is None else np.asarray(act_obs, np.float32)
         mask = np.asarray(mask, bool)
         if episode != self.episode:
             self.episode, self.prev, self.last, self.episode_return = episode, None, None, 0.0
         fly = active and not done
         if evaluation:
-            return self._greedy(obs, mask) if fly else None
+            return self._greedy(act_obs, mask) if fly else None
         prev = self.prev
         if prev is not None and step == prev.step + 1:
             if prev.live:
@@ -105,9 +108,9 @@ class OnlineLearner:
             self.last = (obs, mask)
         action = None
         if fly:
-            a, self.epsilon = self.learner.act(obs[None], mask[None], np.ones(1, bool))
+            a, self.epsilon = self.learner.act(act_obs[None], mask[None], np.ones(1, bool))
             action = int(a[0])
-        self.prev = _Slot(step, fly, obs, mask, self.land if action is None else action)
+        self.prev = _Slot(step, fly, act_obs, mask, self.land if action is None else action)
         if done:
             self.last_return = self.episode_return
             self.scalars('train/return', self.last_return, self.learner.steps)
@@ -171,6 +174,10 @@ class SlotPairing:
 
     def state(self, episode: int, step: int, item) -> None:
         self.pending[(episode, step)] = item
+
+    def later_than(self, key: tuple[int, int]) -> bool:
+        """Whether a state after `key` is in."""
+        return any(k > key for k in self.pending)
 
     def ready(self):
         """Yield (episode, step, evaluation, reward, item) for every state now ready."""

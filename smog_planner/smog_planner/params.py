@@ -33,7 +33,8 @@ class PolicyParams:
     v0: float = param(_M.v0, 'greedy_variance*: observation-error variance, ppm^2')
     device: str = param('cpu', 'cpu or cuda')
     preset: str = param('quick', 'train: the C51 settings of this offline-trainer preset '
-                        '(quick, paper; not cells, whose drones choose in turn)')
+                        '(quick, paper, cells, cells_quick: drones choose in turn, from '
+                        'their teammates\' waypoints)')
     run_dir: str = param('', 'train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard '
                          'scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there')
     checkpoint_every: int = param(1000, 'train: env steps between checkpoints (also one '

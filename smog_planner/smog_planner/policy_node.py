@@ -10,7 +10,10 @@ refused before it is read.
 
 mode train: the drone's own C51 learner learns online (online.py) from the states, its entry
 of /smog/rewards and /smog/episode_start (evaluation episodes are flown greedily); publishes
-<ns>/learner (LearnerStatus) after each slot.
+<ns>/learner (LearnerStatus) after each slot. A cell-feature learner (preset cells) chooses
+in turn, as in the offline trainer (features.act_in_turn): drone j answers a state once the
+waypoints of the active drones before it in the fleet have come (/drone_k/waypoint), and
+chooses from the features given their picks.
 """
 import dataclasses
 import json
@@ -23,12 +26,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
+from smog_assimilator.blue import BlueParams
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, map_grid, map_values, xy
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.resend import Resender
-from smog_common.speakers import ASSIMILATOR, Speakers
+from smog_common.speakers import ASSIMILATOR, Speakers, policy
 from smog_common.spin import run
 from smog_msgs.msg import (
     EpisodeStart,
@@ -39,6 +43,7 @@ from smog_msgs.msg import (
     Waypoint,
 )
 
+from .features import N_FEATURES, CellFeatures
 from .observation import obs_dim
 from .params import PolicyParams
 from .policies import make_policy, view_from_state, view_observations
@@ -59,6 +64,10 @@ class PolicyNode(Node):
         self.policy = None if self.training else make_policy(self.mode, **p.policy_kwargs())
         self.online = None
         self.pairing = None
+        self.turn = None       # a ready state waiting for the picks of the drones before it
+        self.features = None   # a cell-feature learner's CellFeatures
+        self.picks = {}        # (episode, step, drone) -> the action of its waypoint
+        self.scales = (None, 1.0)  # (x_b, its reward scale) of a learner with reward_norm
         self.gate = StateGate(self.drone_id, p.max_cells)
         # The newest accepted state and its observed cells, while the background that
         # greedy_variance needs has not come.
@@ -212,23 +221,83 @@ class PolicyNode(Node):
     def advance(self):
         if self.online is None and self.x_b is None:
             return  # the learner's support needs the background
-        for e, t, evaluation, reward, (s, observed) in self.pairing.ready():
-            view, i = self.view(s, observed), s.drone_ids.index(self.drone_id)
-            if self.online is None:
-                self.online = self.make_learner(view, s.grid, i)
-            a = self.online.slot(e, t, evaluation, view_observations(view)[i],
-                                 view.action_mask[i], bool(view.active[i]), reward, s.done)
-            if a is not None:
-                self.fly(s, a)
-            if t == 0 and evaluation:
-                self.online.save()  # what an evaluation block evaluates is kept
-            self.publish_status(e, t)
+        if self.turn is not None and not self.take_turn():
+            return
+        for item in self.pairing.ready():
+            self.turn = item
+            if not self.take_turn():
+                return
         while self.pairing.dropped:
             e, t = self.pairing.dropped.pop()
             self.refusals.refuse('unlearnable', 'global state',
                                  f'episode {e} step {t}: its reward split never came')
 
-    def make_learner(self, view, grid, i: int):
+    def take_turn(self) -> bool:
+        """Answer the ready state held in self.turn; False while it waits for picks."""
+        e, t, evaluation, reward, (s, observed) = self.turn
+        view, i = self.view(s, observed), s.drone_ids.index(self.drone_id)
+        if self.online is None:
+            self.online = self.make_learner(view, s.grid, i, s.drone_ids)
+        act_obs = None
+        if self.features is None:
+            obs = view_observations(view)[i]
+        else:
+            obs = self.features(view)[i]
+            if view.active[i] and not s.done:
+                picks = self.picks_before(s, i)
+                if picks is None:
+                    return False
+                act_obs = self.features(view, picks)[i] if len(picks) else obs
+        if reward is not None:
+            reward /= self.reward_scale()
+        a = self.online.slot(e, t, evaluation, obs, view.action_mask[i], bool(view.active[i]),
+                             reward, s.done, act_obs)
+        self.turn = None
+        self.picks = {k: v for k, v in self.picks.items() if k[:2] > (e, t + 1)}
+        if a is not None:
+            self.fly(s, a)
+        if t == 0 and evaluation:
+            self.online.save()  # what an evaluation block evaluates is kept
+        self.publish_status(e, t)
+        return True
+
+    def picks_before(self, s: StateIn, i: int):
+        """The actions of drones 0..i-1 for slot t + 1 (land for those not active), or None
+        while one has not come. Once a later state is in, the slot has gone on without a
+        missing one (skipped at its deadline): it counts as landing, as the drone did."""
+        land, key = s.grid.n, (s.episode, s.step + 1)
+        picks = [land if not s.active[k] else self.picks.get((*key, s.drone_ids[k]))
+                 for k in range(i)]
+        missing = [s.drone_ids[k] for k, a in enumerate(picks) if a is None]
+        if not missing:
+            return np.array(picks, np.int64)
+        if not self.pairing.later_than((s.episode, s.step)):
+            return None
+        self.get_logger().warn(f'episode {s.episode} step {s.step}: no waypoint from '
+                               f'{missing} before a newer state: chose as if they landed')
+        return np.array([land if a is None else a for a in picks], np.int64)
+
+    def on_pick(self, m: Waypoint, drone: str):
+        if m.drone_id != drone:
+            return self.refusals.refuse('invalid', 'teammate waypoint',
+                                        f'{m.drone_id!r} on /{drone}/{topics.WAYPOINT}')
+        # The first copy of a key counts (a re-send is the same message).
+        self.picks.setdefault((m.episode, m.step, drone),
+                              self.gate.grid.n if m.land else int(m.cell))
+        self.advance()
+
+    def reward_scale(self) -> float:
+        """What the learner's rewards are divided by: with the preset's reward_norm, the
+        mean prior standard deviation of the current x_b, as the offline trainer's."""
+        if not self.cfg.reward_norm:
+            return 1.0
+        if self.scales[0] is not self.x_b:
+            m = self.cfg.mission
+            self.scales = (self.x_b, float(BlueParams(alpha=m.alpha, delta=m.delta)
+                                           .sigma(self.x_b).mean()))
+        return self.scales[1]
+
+    def make_learner(self, view, grid, i: int, drone_ids):
         import torch
 
         from .checkpoint import CheckpointError
@@ -238,15 +307,17 @@ class PolicyNode(Node):
         p, log = self.params, self.get_logger()
         torch.set_num_threads(p.threads)
         n = view.n_drones
-        cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
+        self.cfg = cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
         c51, rule = c51_config(cfg, self.x_b, grid.resolution)
-        if c51.cell_features:
-            log.fatal(f"{self.drone_id}: cannot train preset {p.preset!r} over topics: its drones "
-                      f"choose in turn (features.act_in_turn), which needs the team's networks "
-                      f"in one process; train it with the offline trainer")
-            raise SystemExit(1)
         folder = os.path.join(p.run_dir, self.drone_id) if p.run_dir else None
         d, a = obs_dim(grid.n, n), grid.n + 1
+        if c51.cell_features:
+            m = cfg.mission
+            self.features, d = CellFeatures(m.alpha, m.delta, m.v0), a * N_FEATURES
+            for k in drone_ids[:i]:
+                self.create_subscription(Waypoint, *self.speakers.guard(
+                    f'/{k}/{topics.WAYPOINT}', 'teammate waypoint',
+                    lambda msg, k=k: self.on_pick(msg, k), policy(f'/{k}')), qos.EVENTS)
         try:  # a checkpoint for another mission is no state's fault: the node cannot train
             found = resume(folder, dict(obs_dim=d, n_actions=a, agents=[i]), log.warn,
                            set_aside=True) if folder else None

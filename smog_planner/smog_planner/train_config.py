@@ -165,13 +165,24 @@ def _cells() -> TrainConfig:
                        scenario="plume:train", reward_norm=True)
 
 
+def _cells_quick() -> TrainConfig:
+    """The improved learner in a CI-sized run (a few seconds in-process): 3 drones with
+    500 m, one plume (FFT07), learning from step 100, epsilon 1 -> 0.05 over 300 steps."""
+    return TrainConfig(mission=MissionConfig(budgets=500.0, scheme="difference_bounded"),
+                       total_steps=300, c51=dict(CELLS_C51, buffer_capacity=5000,
+                                                 learning_starts=100, epsilon_decay_steps=300,
+                                                 target_update_period=50),
+                       eval_every=100, eval_episodes=2, checkpoint_every=100, baselines=False,
+                       out="runs/cells_quick", preset="cells_quick", reward_norm=True)
+
+
 PRESETS: dict[str, Callable[[], TrainConfig]] = {"quick": _quick, "paper": _paper,
-                                                 "cells": _cells}
+                                                 "cells": _cells, "cells_quick": _cells_quick}
 
 
 def preset(name: str, **changes) -> TrainConfig:
-    """A labelled preset ('quick' | 'paper' | 'cells'), with TrainConfig fields replaced by
-    `changes`."""
+    """A labelled preset ('quick' | 'paper' | 'cells' | 'cells_quick'), with TrainConfig
+    fields replaced by `changes`."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return PRESETS[name]().replace(**changes)
