@@ -637,10 +637,11 @@ def plan_episodes(pairs, reference: Reference, first: int = 1) -> list:
     out, e, prev = [], first, None
     episodes = reference.episodes
     for case, mode in pairs:
-        # An intruder's refusals go on for the speakers' grace (1 s) after it has gone, and
-        # reach /diagnostics up to a period later: the next intruder case on the same node
-        # waits an episode, or they would be counted in its window.
-        if prev == ('intruder', case.expect[0]) and mode == 'intruder':
+        # An intruder's refusals go on for the speakers' grace (1 s) after it has gone (and
+        # while the graph still shows it), and reach /diagnostics up to a period later: the
+        # next case on the same node waits an episode, or they would be counted in its
+        # window, or refuse a trusted case's message as intruder.
+        if prev == ('intruder', case.expect[0]):
             e += 1
         while e in episodes and not _ok_for(case, episodes[e], episodes):
             e += 1

@@ -117,6 +117,21 @@ def test_cell_feature_learners_choose_in_turn_over_topics_as_in_process(cells_ru
     _same_computation(cells_run, tmp_path, 'cells_quick', scheme='difference_bounded')
 
 
+def _flies_greedy(run_dir):
+    """mode greedy checkpoint:=RUN_DIR flies what online training wrote."""
+    greedy = Mission(n_drones=N, mode='greedy', checkpoint=str(run_dir), budget=BUDGET,
+                     episodes=1, viewers=0)
+    try:
+        assert greedy.wait(120) == 0, greedy.output[-4000:]
+    finally:
+        greedy.kill()
+    assert 'Traceback' not in greedy.output, greedy.output[-4000:]
+
+
+def test_an_online_cells_run_flies_greedy(cells_run):
+    _flies_greedy(cells_run[0])
+
+
 def test_checkpoints_fly_greedy_and_status_is_published(online_run):
     run_dir, observer, _ = online_run
     for i in range(N):
@@ -153,14 +168,7 @@ def test_restarted_learners_resume_and_the_run_flies_greedy(online_run):
     after = [load_generation(generations(str(run_dir / f'drone_{i}'))[0])[0].steps
              for i in range(N)]
     assert all(a >= b + 30 for a, b in zip(after, before)), (before, after)
-
-    greedy = Mission(n_drones=N, mode='greedy', checkpoint=str(run_dir), budget=BUDGET,
-                     episodes=1, viewers=0)
-    try:
-        assert greedy.wait(120) == 0, greedy.output[-4000:]
-    finally:
-        greedy.kill()
-    assert 'Traceback' not in greedy.output, greedy.output[-4000:]
+    _flies_greedy(run_dir)
 
 
 def test_a_killed_learner_resumes_from_its_last_good_checkpoint(online_run):

@@ -36,7 +36,7 @@ from smog_msgs.msg import (
 )
 
 from .assimilation import Assimilation, AssimilationConfig
-from .coordinator import Coordinator, ObservationIn, Plausibility
+from .coordinator import Coordinator, ObservationIn, Plausibility, position_mismatch
 from .curve import EvalScalars, write_curve
 from .journal import Journal, JournalError
 from .params import AssimilatorParams
@@ -253,6 +253,12 @@ class AssimilatorNode(Node):
             self.refusals.refuse('invalid', 'observation',
                                  f'{msg.drone_id!r} on /{topic_drone}/{topics.OBSERVATION}')
             return
+        if 0 <= msg.cell < self.grid.n:  # an off-grid cell is the coordinator's to refuse
+            why = position_mismatch(self.grid, msg.cell, msg.position.x, msg.position.y,
+                                    msg.landed)
+            if why:
+                return self.refusals.refuse('invalid', 'observation', f'{msg.drone_id} (episode '
+                                            f'{msg.episode}, step {msg.step}): {why}')
         o = ObservationIn(msg.drone_id, msg.episode, msg.step, msg.cell, msg.ppm,
                           msg.budget_remaining, msg.landed)
         v = self.core.offer(o, self._now())

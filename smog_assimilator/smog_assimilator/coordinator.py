@@ -213,13 +213,13 @@ class Coordinator:
             # A landing senses nothing, where the drone is, and flies no budget.
             return Verdict('invalid', f'{key}: a landing at cell {o.cell} with {o.ppm!r} ppm and '
                                       f'{o.budget_remaining!r} m left; the drone is at cell '
-                                      f'{self.cells[i]} with {self.budgets[i]!r} m')
+                                      f'{self.cells[i]} with {float(self.budgets[i])!r} m')
         if not o.landed and not (math.isfinite(o.ppm) and 0 <= o.ppm <= MAX_PPM):
             return Verdict('invalid', f'{key}: reading {o.ppm!r} ppm is not a concentration')
         if not (math.isfinite(o.budget_remaining)
                 and 0 <= o.budget_remaining <= self.budgets[i] * (1 + 1e-9)):
             return Verdict('invalid', f'{key}: budget {o.budget_remaining!r} m after '
-                                      f'{self.budgets[i]!r} m')
+                                      f'{float(self.budgets[i])!r} m')
         return self._plausible(i, o, key)
 
     def _plausible(self, i: int, o: ObservationIn, key: str) -> Verdict:
@@ -311,3 +311,18 @@ class Coordinator:
 def _same(a: ObservationIn | None, b: ObservationIn) -> bool:
     """The same report: equal fields, or both a landing (which senses nothing: ppm NaN)."""
     return a is not None and (a == b or (a.landed and b.landed))
+
+
+def position_mismatch(grid: Grid, cell: int, x: float, y: float, landed: bool) -> str | None:
+    """Why a reading's position does not fit the cell it names, or None. A vehicle senses in
+    the cell it reports (the bridge names the cell of its measured position); a landing may
+    not know where it is (NaN), its cell being the one it was in."""
+    if landed and not (math.isfinite(x) and math.isfinite(y)):
+        return None
+    try:
+        at = grid.cell_of(x, y)
+    except ValueError as e:  # off the map, or NaN
+        return f'position ({x}, {y}) m: {e}'
+    if at != cell:
+        return f'position ({x:.1f}, {y:.1f}) m is in cell {at}, not in cell {cell}'
+    return None

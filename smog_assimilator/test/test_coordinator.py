@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smog_assimilator.assimilation import Assimilation
-from smog_assimilator.coordinator import Coordinator, ObservationIn
+from smog_assimilator.coordinator import Coordinator, ObservationIn, position_mismatch
 from smog_common.grid import Grid
 
 GRID = Grid(10, 10, 50.0)
@@ -194,3 +194,15 @@ def test_configuration_errors():
         _coord(max_missed=0)
     with pytest.raises(ValueError, match='budgets'):
         Coordinator(GRID, Assimilation(X_B, GRID.coords, 2), IDS, -5.0)
+
+
+def test_a_readings_position_must_lie_in_the_cell_it_names():
+    grid = GRID
+    x, y = grid.centre(12)
+    assert position_mismatch(grid, 12, x, y, False) is None
+    assert position_mismatch(grid, 12, x + 20.0, y - 20.0, False) is None   # within the cell
+    assert 'in cell 13, not in cell 12' in position_mismatch(grid, 12, x + 30.0, y, False)
+    assert 'outside the map' in position_mismatch(grid, 12, x + 1000.0, y, False)
+    assert position_mismatch(grid, 12, float('nan'), y, False) is not None
+    assert position_mismatch(grid, 12, float('nan'), float('nan'), True) is None  # unknown
+    assert position_mismatch(grid, 12, x + 30.0, y, True) is not None

@@ -2,9 +2,11 @@
 in-process trainer on the same configuration, measured in one run.
 
     python smog_bringup/benchmarks/bench_online.py [--steps 2000] [--preset quick] [--quick]
+    python smog_bringup/benchmarks/bench_online.py --preset cells_quick --steps 1000
 
 Both sides are the same computation (tests/test_online_training.py): 3 drones, the preset's
-C51 settings, seed 0, no evaluation. Steps/s counts training slots between the first and the
+C51 settings and reward scheme, seed 0, no evaluation (a cells preset's drones choose in
+turn, over ROS from each other's waypoints). Steps/s counts training slots between the first and the
 last global state the observer receives (ROS) and trainer.step() calls (in-process). Where the
 time goes: the in-process side is split into the env's slots and the learners' act/update,
 and the ROS protocol alone is measured by the same mission flown with random navigation.
@@ -19,6 +21,7 @@ import rclpy
 from smog_bringup.runner import fly_or_exit, isolate_ros_graph
 from smog_common.mission import MissionConfig
 from smog_msgs.msg import GlobalState
+from smog_planner.train_config import preset
 
 N, SEED = 3, 0
 
@@ -36,8 +39,9 @@ def ros_rate(arguments: dict) -> tuple[int, float]:
 
 def in_process(preset_name: str, steps: int, budget: float) -> dict:
     from smog_planner.train import Trainer
-    from smog_planner.train_config import preset
-    cfg = preset(preset_name, mission=MissionConfig(n_drones=N, budgets=budget, seed=SEED),
+    scheme = preset(preset_name).mission.scheme
+    cfg = preset(preset_name, mission=MissionConfig(n_drones=N, budgets=budget, seed=SEED,
+                                                    scheme=scheme),
                  seed=SEED, total_steps=steps, eval_every=10 ** 9, eval_episodes=1,
                  baselines=False, out=tempfile.mkdtemp(prefix='bench_online_'))
     trainer = Trainer.fresh(cfg, log=lambda s: None)
@@ -62,7 +66,7 @@ def in_process(preset_name: str, steps: int, budget: float) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--steps', type=int, default=2000)
-    ap.add_argument('--preset', default='quick', choices=('quick', 'paper'))
+    ap.add_argument('--preset', default='quick', choices=('quick', 'paper', 'cells_quick'))
     ap.add_argument('--budget', type=float, default=500.0)
     ap.add_argument('--quick', action='store_true', help='200 steps (CI)')
     a = ap.parse_args(argv)
@@ -72,6 +76,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory(prefix='bench_online_run_') as run_dir:
         slots, seconds = ros_rate({'mode': 'train', 'steps': steps, 'run_dir': run_dir,
                                    'preset': a.preset, 'budget': a.budget,
+                                   'scheme': preset(a.preset).mission.scheme,
                                    'checkpoint_every': 10 ** 9, 'eval_every': 0})
     # The protocol alone: as many episodes, random navigation (no learning).
     proto_slots, proto_s = ros_rate({'mode': 'random', 'episodes': 8 if a.quick else 40,

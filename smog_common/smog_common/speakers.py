@@ -40,6 +40,7 @@ class Speakers:
         self._allowed: dict[str, frozenset] = {}
         self._seen: dict[str, float] = {}     # topic -> when an intruder was last seen
         self._named: set = set()               # (topic, intruder) already logged
+        self._intruded: set = set()            # topics refusing since their last admitted message
 
     def allow(self, topic: str, *node_names: str) -> str:
         """Only these fully qualified nodes (e.g. '/assimilator', '/drone_0/policy') may
@@ -72,8 +73,15 @@ class Speakers:
                     f'{who} publishes on {topic}, where only {sorted(allowed)} may: its '
                     'messages are refused while it is there')
         if now - self._seen.get(topic, -float('inf')) <= self.grace_s:
-            self.refusals.refuse('intruder', what, f'another node publishes on {topic}')
+            # Every refusal is counted; one WARN line per intrusion, not one per re-send.
+            if topic in self._intruded:
+                self.refusals.count('intruder')
+            else:
+                self._intruded.add(topic)
+                self.refusals.refuse('intruder', what, f'another node publishes on {topic} '
+                                     '(its messages are counted, not logged, until it goes)')
             return False
+        self._intruded.discard(topic)
         return True
 
 

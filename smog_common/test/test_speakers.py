@@ -26,8 +26,13 @@ class _Graph:
 class _Refusals:
     def __init__(self):
         self.counts = Counter()
+        self.lines = []
 
     def refuse(self, kind, what, reason):
+        self.counts[kind] += 1
+        self.lines.append(reason)
+
+    def count(self, kind):
         self.counts[kind] += 1
 
 
@@ -51,6 +56,10 @@ def test_only_the_speaker_is_heard_and_a_stranger_for_a_while_after(monkeypatch)
     clock[0] += 0.6
     callback('re-sent')
     assert got == ['genuine', 're-sent'] and refusals.counts['intruder'] == 3
+    assert len(refusals.lines) == 1   # counted each time, logged once per intrusion
+    graph.publishers[topic].append(('/', 'forger'))
+    callback('forged after it came back')
+    assert refusals.counts['intruder'] == 4 and len(refusals.lines) == 2
 
 
 def test_unchecked_hears_everyone():

@@ -26,6 +26,9 @@ from .params import DroneParams
 from .plume import scenario_from
 from .simdrone import Reading, Rejection, SimDrone
 
+# How long the assimilator's record must stay ahead of the drone before the drone takes it up.
+PATIENCE_S = 1.0
+
 
 class DroneNode(Node):
     def __init__(self):
@@ -47,7 +50,9 @@ class DroneNode(Node):
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'resumed'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
         self.state_sub = None
+        self.ahead = None   # (since, record) of the newest state ahead of the drone
         vehicle_topics.wire(self, p, self.refusals)
+        self.create_timer(PATIENCE_S / 4, self.catch_up)
         self.create_timer(p.status_period_s, self.publish_status)
         if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
             self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))
@@ -61,6 +66,7 @@ class DroneNode(Node):
             self.resend.repeat((msg.episode, 0), time.monotonic())
             return
         self.land_flight()
+        self.ahead = None
         self.publish_reading(out)
         # Not before: episode 0 starts once the policies (and viewers) subscribe the state,
         # and a drone must not stand in for one of them. Serialized (raw): the size is
@@ -79,7 +85,7 @@ class DroneNode(Node):
             m = deserialize_message(raw, GlobalState)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
-        if self.flight is not None or not self.core.behind(m.episode, m.step):
+        if not self.core.behind(m.episode, m.step):
             return
         what = f'global state (episode {m.episode}, step {m.step})'
         try:
@@ -89,14 +95,35 @@ class DroneNode(Node):
                                  f'{len(m.budgets)} budgets, {len(m.active)} active flags')
             i = ids.index(self.drone_id)
             cell = self.core.grid.cell_of(m.positions[i].x, m.positions[i].y)
-            self.core.resume(m.episode, m.step, cell, float(m.budgets[i]), not m.active[i])
         except ValueError as e:
             return self.refusals.refuse('invalid', what, str(e))
+        record = (m.episode, m.step, cell, float(m.budgets[i]), not m.active[i])
+        self.ahead = (self.ahead[0] if self.ahead else time.monotonic(), record)
+
+    def catch_up(self):
+        """Take up the assimilator's record once it has been ahead for PATIENCE_S with no
+        waypoint flown: a drone that is merely about to get its waypoint (the state comes a
+        moment before it) is not moved, nor by a forged state it gets in that moment."""
+        if self.ahead is None or self.flight is not None:
+            return
+        since, (episode, step, cell, budget, landed) = self.ahead
+        if not self.core.behind(episode, step):
+            self.ahead = None
+            return
+        if time.monotonic() - since < PATIENCE_S:
+            return
+        self.ahead = None
+        try:
+            self.core.resume(episode, step, cell, budget, landed)
+        except ValueError as e:
+            return self.refusals.refuse('invalid', f'global state (episode {episode}, step '
+                                        f'{step})', str(e))
         self.resend.drop()
         self.refusals.count('resumed')
-        how = 'flying' if m.active[i] else 'landed (lost or landed in the record)'
-        self.get_logger().warn(f'{what}: behind the assimilator\'s record, resumed {how} from '
-                               f'it at cell {cell} with {m.budgets[i]:.1f} m left')
+        how = 'landed (lost or landed in the record)' if landed else 'flying'
+        self.get_logger().warn(f'behind the assimilator\'s record (episode {episode}, step '
+                               f'{step}) for {PATIENCE_S:g} s: resumed {how} from it at cell '
+                               f'{cell} with {budget:.1f} m left')
 
     def land_flight(self):
         """Forget the flight in progress (a new episode, or arrival) and its timer."""
@@ -122,6 +149,7 @@ class DroneNode(Node):
             self.resend.repeat((msg.episode, msg.step), time.monotonic())
             return
         self.resend.drop()
+        self.ahead = None
         if out.illegal:
             self.refusals.count('illegal')
             self.get_logger().warn(f'step {msg.step}: cell {msg.cell} is not a legal move: landing')

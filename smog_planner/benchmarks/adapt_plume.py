@@ -2,14 +2,16 @@
 against training from scratch and against the frozen checkpoint, on the new plume.
 
     python smog_planner/benchmarks/adapt_plume.py [--source-steps 20000] [--steps 4000]
-    python smog_planner/benchmarks/adapt_plume.py --preset cells [--steps 6000]
+    python smog_planner/benchmarks/adapt_plume.py --preset cells --budget 500 --steps 6000
     python smog_planner/benchmarks/adapt_plume.py --quick     # CI size
 
 Old plume: the FFT07 surrogate (wind from 240 deg); new plume: the same releases under a
 wind from --wind (default 300 deg), background made from it as for any mission. With the
 paper's network (--preset quick, 3 x 500 m) the source checkpoint is trained here (learner
-seed 0) unless --source FILE is given. With --preset cells (DA-IQL-Cells, 3 x 2000 m) the
-source is the shipped checkpoint, trained on the family's training plumes. On
+seed 0) unless --source FILE is given. With --preset cells (DA-IQL-Cells) the source is the
+shipped checkpoint, trained on the family's training plumes with 3 x 2000 m; on its own
+mission every arm maps the new plume almost perfectly (MAE(x_a) ~1e-4 ppm), which measures
+nothing, so its run flies the shorter --budget 500. On
 the new plume, per learner seed 1..--seeds: 'online' = online training from the source
 checkpoint (Learner.from_checkpoint: its weights and optimiser, an empty replay buffer),
 'scratch' = training from fresh weights, 'frozen' = the source checkpoint flown greedily

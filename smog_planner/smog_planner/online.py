@@ -255,6 +255,7 @@ def team_net(run_dir: str, log: Callable[[str], None] = print) -> BatchedC51:
     team = BatchedC51(len(nets), first.obs_dim, first.n_actions, first.config,
                       device=first.device, seed=first.seed, dtype=first.dtype,
                       agents=[n.agents[0] for n in nets])
+    team.metadata = dict(first.metadata)  # a cell-feature learner's mission (features_for)
     with torch.no_grad():
         for k, net in enumerate(nets):
             if (net.obs_dim, net.n_actions, net.config) != (first.obs_dim, first.n_actions,

@@ -338,6 +338,9 @@ class PolicyNode(Node):
             learner = Learner.create(d, a, c51, p.seed, [i], device=p.device)
             log.info(f'{self.drone_id}: online training from scratch, preset {p.preset}, '
                      f'support [{c51.v_min:.4g}, {c51.v_max:.4g}] ({rule})')
+        # What flying it needs to know (a cell-feature learner's features: features_for).
+        learner.net.metadata = {'trainer': 'policy mode train',
+                                'mission': dataclasses.asdict(cfg.mission)}
         scalars = None
         if folder:
             os.makedirs(folder, exist_ok=True)
