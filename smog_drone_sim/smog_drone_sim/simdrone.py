@@ -61,7 +61,8 @@ class SimDrone:
         self.episode = -1
         self.step = -1
         self.plan = None   # (drone_ids, start_cells, budgets) of the episode
-        self.order = None  # the waypoint flown at the current step (_order); None at step 0
+        self.order = None  # the waypoint flown at the current step (_order); None at step 0,
+        # 'resumed' when the step was taken from the assimilator's record (resume)
         self.last: Reading | None = None
 
     def start(self, episode: int, drone_ids, start_cells, budgets) -> Reading | Rejection:
