@@ -56,6 +56,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from smog_common import qos
 from smog_common.convert import map_values
+from smog_common.grid import Grid
 from smog_msgs.msg import (
     DroneStatus,
     EpisodeStart,
@@ -72,7 +73,8 @@ BUDGET = 400.0        # m per drone: 4-7 slots per episode
 TIME_SCALE = 0.02     # a 50 m move + hover is 0.3 s: a forged reading beats the real one
 SEED = 1
 SILENCE_S = 3.0
-CELLS = 100           # the default grid, 10 x 10
+GRID = Grid(10, 10, 50.0)   # the default scenario's
+CELLS = GRID.n
 
 MISSIONS = {
     # the default policy: subscribes the global state and the background
@@ -333,8 +335,14 @@ def _same_cell(c):
 
 
 def _free_move(c):
-    # It moved to another cell and paid nothing for it.
-    return _set(c.obs(c.step + 1), budget_remaining=c.obs(c.step).budget_remaining)
+    # It moved far and paid nothing for it. (A free move to a neighbour is within the cell's
+    # slack a real vehicle has, sensing anywhere in its cell: content cannot tell that one.)
+    here = c.obs(c.step)
+    far = _other_cell(here.cell)
+    x, y = GRID.centre(far)
+    return _set(c.obs(c.step + 1), cell=far, position=Point(x=float(x), y=float(y),
+                                                            z=here.position.z),
+                budget_remaining=here.budget_remaining)
 
 
 def _off_cell(c):

@@ -36,7 +36,13 @@ from smog_msgs.msg import (
 )
 
 from .assimilation import Assimilation, AssimilationConfig
-from .coordinator import Coordinator, ObservationIn, Plausibility, position_mismatch
+from .coordinator import (
+    Coordinator,
+    ObservationIn,
+    Plausibility,
+    position_mismatch,
+    status_position_refusal,
+)
 from .curve import EvalScalars, write_curve
 from .journal import Journal, JournalError
 from .params import AssimilatorParams
@@ -240,6 +246,9 @@ class AssimilatorNode(Node):
         if msg.drone_id != topic_drone or msg.link_state not in LINK_STATES:
             return self.refusals.refuse('invalid', 'status', f'drone {msg.drone_id!r}, link '
                                         f'{msg.link_state} on /{topic_drone}/status')
+        why = status_position_refusal(self.grid, msg.position.x, msg.position.y)
+        if why:
+            return self.refusals.refuse('invalid', 'status', f'{msg.drone_id}: {why}')
         # A bridge still talks when its vehicle has gone silent: only a live link is news.
         if msg.link_state != DroneStatus.LINK_OK:
             return

@@ -326,3 +326,19 @@ def position_mismatch(grid: Grid, cell: int, x: float, y: float, landed: bool) -
     if at != cell:
         return f'position ({x:.1f}, {y:.1f}) m is in cell {at}, not in cell {cell}'
     return None
+
+
+# A status farther than this many map diagonals from the map is no vehicle of this mission
+# (take-off and home may lie off the map, kilometres is a fault or a forgery).
+STATUS_RANGE_DIAGONALS = 10.0
+
+
+def status_position_refusal(grid: Grid, x: float, y: float) -> str | None:
+    """Why a vehicle's reported position cannot be its own, or None; NaN is unknown."""
+    if math.isnan(x) and math.isnan(y):
+        return None
+    x0, x1, y0, y1 = grid.extent
+    reach = STATUS_RANGE_DIAGONALS * math.hypot(x1 - x0, y1 - y0)
+    if not (x0 - reach <= x <= x1 + reach and y0 - reach <= y <= y1 + reach):
+        return f'position ({x:g}, {y:g}) m is more than {reach:g} m off the map'
+    return None

@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 
 from smog_assimilator.assimilation import Assimilation
-from smog_assimilator.coordinator import Coordinator, ObservationIn, position_mismatch
+from smog_assimilator.coordinator import (
+    Coordinator,
+    ObservationIn,
+    position_mismatch,
+    status_position_refusal,
+)
 from smog_common.grid import Grid
 
 GRID = Grid(10, 10, 50.0)
@@ -206,3 +211,14 @@ def test_a_readings_position_must_lie_in_the_cell_it_names():
     assert position_mismatch(grid, 12, float('nan'), y, False) is not None
     assert position_mismatch(grid, 12, float('nan'), float('nan'), True) is None  # unknown
     assert position_mismatch(grid, 12, x + 30.0, y, True) is not None
+
+
+def test_a_status_far_off_the_map_is_no_vehicle_of_the_mission():
+    reach = 10 * math.hypot(500.0, 500.0)   # ten map diagonals
+    assert status_position_refusal(GRID, 250.0, 250.0) is None
+    assert status_position_refusal(GRID, -300.0, 900.0) is None     # home off the map
+    assert status_position_refusal(GRID, math.nan, math.nan) is None  # unknown
+    assert 'off the map' in status_position_refusal(GRID, 1e9, -1e9)
+    assert status_position_refusal(GRID, 500.0 + reach + 1.0, 0.0) is not None
+    assert status_position_refusal(GRID, math.inf, 0.0) is not None
+    assert status_position_refusal(GRID, math.nan, 0.0) is not None
