@@ -405,7 +405,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
             assert key == spec.node_name
             merged.update(value['ros__parameters'])
         return merged
-    assert params(specs[0]) == {'n_drones': 2, 'budgets': [2000.0], 'episodes': 1, 'seed': 7,
+    assert params(specs[0]) == {'n_drones': 2, 'budgets': [2000.0], 'scheme': 'difference',
+                                'episodes': 1, 'seed': 7,
                                 'steps': 0, 'eval_every': 0, 'eval_episodes': 10,
                                 'run_dir': '', 'scenario': '', 'next_scenario': '',
                                 'switch_episode': 0, 'silence_s': 10.0,
@@ -415,7 +416,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'next_scenario': '', 'switch_episode': 0, 'seed': 7}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
                                 'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014,
-                                'budget': 2000.0, 'preset': 'quick', 'run_dir': '',
+                                'budget': 2000.0, 'preset': 'quick', 'scheme': 'difference',
+                                'run_dir': '',
                                 'checkpoint_every': 1000, 'init_checkpoint': ''}
     assert specs[4].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
@@ -429,8 +431,8 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
         'slot_timeout_s', 'journal', 'alpha', 'delta', 'viewers', 'vehicle', 'budget',
         'sitl_binary', 'sitl_speedup',
         'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
-        'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'checkpoint_every',
-        'init_checkpoint', 'views']
+        'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'scheme',
+        'checkpoint_every', 'init_checkpoint', 'views']
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 8
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 18
