@@ -7,6 +7,7 @@ find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/Auth.msg"
   "msg/PollutionMap.msg"
   "msg/Observation.msg"
   "msg/Waypoint.msg"

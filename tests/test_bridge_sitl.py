@@ -2,7 +2,9 @@
 an EpisodeStart and Waypoints in, Observations from the vehicle's own positions out."""
 import math
 import os
+import shutil
 import subprocess
+import tempfile
 import time
 
 import numpy as np
@@ -11,8 +13,9 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sitl import Sitl, find_binary, free_instances
 
-from smog_common import qos
+from smog_common import keystore, qos
 from smog_common.grid import Grid
+from smog_common.secure import hand_driven
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 BINARY, WHY = find_binary()
@@ -35,11 +38,15 @@ class Driver:
     """Any rclpy node: publishes the episode start and waypoints, records what comes back."""
 
     def __init__(self, sitl, *params):
+        self.keys = tempfile.mkdtemp(prefix='smog_keys_')
+        keystore.create(os.path.join(self.keys, 'k'), 1)
+        keys = os.path.join(self.keys, 'k')
         self.bridge = subprocess.Popen(
-            [EXE, '--ros-args', '-r', '__ns:=/drone_0', '-p', f'connection:={sitl.url()}',
+            # Named as in a mission: the keystore's identity of drone_0's vehicle node.
+            [EXE, '--ros-args', '-r', '__ns:=/drone_0', '-r', '__node:=drone',
+             '-p', f'connection:={sitl.url()}',
              '-p', f'arrival_radius_m:={RADIUS}', '-p', 'speed_m_s:=10.0',
-             '-p', 'check_publishers:=false',  # this driver speaks for the mission
-             *[a for p in params for a in ('-p', p)]],
+             '-p', f'keystore:={keys}', *[a for p in params for a in ('-p', p)]],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if not rclpy.ok():
             rclpy.init()
@@ -51,8 +58,13 @@ class Driver:
                                       qos.EVENTS)
         self.node.create_subscription(DroneStatus, '/drone_0/status', self.status.append,
                                       qos.STATUS)
-        self.start = self.node.create_publisher(EpisodeStart, '/smog/episode_start', qos.LATEST)
-        self.wp = self.node.create_publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
+        # This driver speaks for the mission: as the assimilator and as drone_0's policy.
+        self.centre = rclpy.create_node('assimilator')
+        self.policy = rclpy.create_node('policy', namespace='/drone_0')
+        self.start = hand_driven(self.centre, keys).publisher(
+            EpisodeStart, '/smog/episode_start', qos.LATEST)
+        self.wp = hand_driven(self.policy, keys).publisher(Waypoint, '/drone_0/waypoint',
+                                                           qos.EVENTS)
 
     def until(self, predicate, timeout, what):
         _spin_until(self.executor, predicate, timeout, what)
@@ -66,7 +78,9 @@ class Driver:
         self.bridge.terminate()
         out = self.bridge.communicate(timeout=20)[0]
         self.executor.shutdown()
-        self.node.destroy_node()
+        for node in (self.node, self.centre, self.policy):
+            node.destroy_node()
+        shutil.rmtree(self.keys, ignore_errors=True)
         return out
 
 

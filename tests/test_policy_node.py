@@ -8,13 +8,15 @@ import subprocess
 import time
 
 import numpy as np
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from mission_harness import WATCH, Observer
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from smog_common import qos, topics
+from smog_common import keystore, qos, topics
 from smog_common.convert import map_msg, map_values, points
 from smog_common.grid import Grid
+from smog_common.secure import hand_driven
 from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
 from smog_planner.policies import make_policy, view_from_state
 
@@ -66,12 +68,17 @@ def test_forged_states_and_backgrounds_are_refused_and_the_genuine_state_answere
                             ('/diagnostics', DiagnosticArray, VOLATILE)], name='policy_probe',
                         repeats=True)
     node = observer.node
-    state_pub = node.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
-    background_pub = node.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
+    keys = str(tmp_path / 'keystore')
+    keystore.create(keys, 3)
+    # Hand-driven: this test publishes the states, as the assimilator (its key signs).
+    centre = rclpy.create_node('assimilator')
+    signed = hand_driven(centre, keys)
+    state_pub = signed.publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
+    background_pub = signed.publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
+    stranger = node.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
     log = open(tmp_path / 'policy.log', 'w+')
-    # Hand-driven: this test, not the assimilator, publishes the states (speakers.py).
     policy = subprocess.Popen([POLICY, '--ros-args', '-r', '__ns:=/drone_0', '-p',
-                               'resend_s:=0.2', '-p', 'check_publishers:=false'],
+                               'resend_s:=0.2', '-p', f'keystore:={keys}'],
                               stdout=log, stderr=subprocess.STDOUT)
     try:
         observer.wait_for(lambda o: node.count_subscribers(topics.GLOBAL_STATE) and
@@ -98,10 +105,13 @@ def test_forged_states_and_backgrounds_are_refused_and_the_genuine_state_answere
             state_msg(1, 0, [0, 45, 99], [2000.0] * 3),                        # 0 not done
             state_msg(0, 0, [0, 45, 99], [2000.0] * 3, x_a=np.ones(GRID.n)),   # conflict
             state_msg(0, 1, [1, 46, 98], [1950.0] * 3, grid=Grid(100, 1000)),  # 10^5 cells
-            s0,                                                                # duplicate
+            state_msg(0, 0, [0, 45, 99], [2000.0] * 3),                        # duplicate
+            s0,                        # as it was: a replay, older than the states since
         ]
         for m in forged:
             state_pub.publish(m)
+        # A stranger's plausible state 1, unsigned: refused before its content is read.
+        stranger.publish(state_msg(0, 1, [0, 45, 99], [1950.0] * 3))
         first = observer.get('/drone_0/waypoint')[0]
         observer.wait_for(lambda o: len(o.get('/drone_0/waypoint')) >= 3, 10, 're-sends')
 
@@ -110,14 +120,16 @@ def test_forged_states_and_backgrounds_are_refused_and_the_genuine_state_answere
         observer.wait_for(lambda o: any(w.step == 2 for w in o.get('/drone_0/waypoint')), 30,
                           'the answer to state 1')
         observer.wait_for(lambda o: _counters(o).get('invalid', 0) >= 7, 10, 'the counters')
+        observer.wait_for(lambda o: _counters(o).get('unauthenticated', 0) >= 1, 10,
+                          'the stranger\'s refusal')
     finally:
         policy.send_signal(signal.SIGINT)
         try:
             policy.wait(20)
         finally:
             policy.kill()
-            node.destroy_publisher(state_pub)   # transient-local: no replays to later tests
-            node.destroy_publisher(background_pub)
+            centre.destroy_node()   # transient-local: no replays to later tests
+            node.destroy_publisher(stranger)
             observer.close()
     log.seek(0)
     output = log.read()

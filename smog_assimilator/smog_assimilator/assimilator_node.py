@@ -24,7 +24,7 @@ from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import drone_ids, fields_provider, scenario_of_episode
 from smog_common.params import declare
-from smog_common.speakers import Speakers, vehicle
+from smog_common.secure import Security
 from smog_common.spin import run
 from smog_msgs.msg import (
     DroneStatus,
@@ -67,7 +67,7 @@ class AssimilatorNode(Node):
                                 slot_timeout_s=p.slot_timeout_s, max_missed=p.max_missed,
                                 plausibility=Plausibility(p.ppm_max, p.max_ppm_per_m))
         self.refusals = Refusals(self.get_logger(), counts=self.core.counters)
-        self.speakers = Speakers(self, self.refusals, check=p.check_publishers)
+        self.security = Security(self, p.security, p.keystore, self.refusals)
         self.schedule = Schedule(p.schedule(), self.grid.n, self.config.n_drones)
         self.evaluating = False
         self.run_dir, self.walls, self.t0 = p.run_dir, [], time.monotonic()
@@ -85,21 +85,21 @@ class AssimilatorNode(Node):
         self.last_start = self.last_state = self.last_reward = None
         self.pending_begin = False  # replay ended between two episodes
 
-        self.start_pub = self.create_publisher(EpisodeStart, topics.EPISODE_START, qos.LATEST)
-        self.state_pub = self.create_publisher(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
-        self.reward_pub = self.create_publisher(RewardSplit, topics.REWARDS, qos.EVENTS)
-        self.analysis_pub = self.create_publisher(PollutionMap, topics.ANALYSIS, qos.LATEST)
-        self.variance_pub = self.create_publisher(PollutionMap, topics.VARIANCE, qos.LATEST)
-        self.background_pub = self.create_publisher(PollutionMap, topics.BACKGROUND, qos.LATEST)
+        signed = self.security.publisher
+        self.start_pub = signed(EpisodeStart, topics.EPISODE_START, qos.LATEST)
+        self.state_pub = signed(GlobalState, topics.GLOBAL_STATE, qos.EVENTS)
+        self.reward_pub = signed(RewardSplit, topics.REWARDS, qos.EVENTS)
+        self.analysis_pub = signed(PollutionMap, topics.ANALYSIS, qos.LATEST)
+        self.variance_pub = signed(PollutionMap, topics.VARIANCE, qos.LATEST)
+        self.background_pub = signed(PollutionMap, topics.BACKGROUND, qos.LATEST)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
-            speaker = vehicle(f'/{drone}')
-            self.create_subscription(Observation, *self.speakers.guard(
+            self.create_subscription(Observation, *self.security.guard(
                 f'/{drone}/{topics.OBSERVATION}', 'observation',
-                lambda m, d=drone: self.on_observation(m, d), speaker), qos.EVENTS)
-            self.create_subscription(DroneStatus, *self.speakers.guard(
+                lambda m, d=drone: self.on_observation(m, d)), qos.EVENTS)
+            self.create_subscription(DroneStatus, *self.security.guard(
                 f'/{drone}/{topics.DRONE_STATUS}', 'status',
-                lambda m, d=drone: self.on_status(m, d), speaker), qos.STATUS)
+                lambda m, d=drone: self.on_status(m, d)), qos.STATUS)
         self.publish_background()
         self.create_timer(0.05, self.check_silence)
         if not (p.resend_s >= 0 and np.isfinite(p.resend_s)):
@@ -316,18 +316,23 @@ class AssimilatorNode(Node):
             m.header.stamp, m.header.frame_id = stamp, 'map'
             self.last_reward = m
             self._publish(self.reward_pub, m)
-        analysis = map_msg(self.grid, r.x_a, stamp, z=self.altitude)
-        variance = map_msg(self.grid, r.variance, stamp, 'variance', 'ppm^2', z=self.altitude)
+        def maps():   # one pair in the state, one to publish alone (each signed apart)
+            return (map_msg(self.grid, r.x_a, stamp, z=self.altitude),
+                    map_msg(self.grid, r.variance, stamp, 'variance', 'ppm^2', z=self.altitude))
+        analysis, variance = maps()
         s = GlobalState(episode=out.episode, step=out.step, drone_ids=list(self.ids),
                         positions=points(self.grid.centre(out.cells), self.altitude),
                         budgets=out.budgets.tolist(), active=out.active.tolist(),
-                        analysis=analysis, variance=variance, done=out.done)
+                        lost=self.core.lost.tolist(), analysis=analysis, variance=variance,
+                        done=out.done)
         s.header.stamp, s.header.frame_id = stamp, 'map'
         self.last_state = s
         self._publish(self.state_pub, s)
         self.said_at = self._now()
-        self._publish(self.analysis_pub, analysis)
-        self._publish(self.variance_pub, variance)
+        if not self.replaying:
+            analysis, variance = maps()
+            self.analysis_pub.publish(analysis)
+            self.variance_pub.publish(variance)
         if out.done:
             self.end_episode(out)
 
@@ -390,7 +395,7 @@ class AssimilatorNode(Node):
 
     def publish_diagnostics(self):
         c = dict(self.core.counters, episode=self.core.episode, step=self.core.step,
-                 lost=int(self.core.lost.sum()))
+                 lost=int(self.core.lost.sum()), signed=self.security.signed)
         self.diag_pub.publish(diagnostics_msg('assimilator', c, self._stamp()))
 
 

@@ -198,7 +198,7 @@ class Coordinator:
             return Verdict('stale', f'{key}: past the slot deadline, the slot goes on without it')
         if i in self._received:
             same = _same(self._received[i], o)
-            return Verdict('duplicate' if same else 'invalid',
+            return Verdict('duplicate' if same else 'conflict',
                            f'{key}: already received' + ('' if same else ' a different reading'))
         if not self.active[i]:
             return Verdict('invalid', f'{key}: drone has landed')

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
-from smog_common.speakers import CHECK_DOC
+from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 from .schedule import ScheduleConfig
 
@@ -62,7 +62,8 @@ class AssimilatorParams:
     max_ppm_per_m: float = param(100.0, 'readings changing faster than this between a '
                                  "drone's two cells are refused as implausible, ppm/m "
                                  '(0 = no limit; the steepest benchmark plume: 9.9)')
-    check_publishers: bool = param(True, CHECK_DOC)
+    security: bool = param(True, SECURITY_DOC)
+    keystore: str = param('', KEYSTORE_DOC)
     resend_s: float = param(1.0, 'while a slot waits, publish the background, the episode '
                             'start and the last state again this often (at-least-once); 0 = '
                             'never')

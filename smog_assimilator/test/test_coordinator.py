@@ -45,7 +45,7 @@ def test_keys_and_duplicates_are_refused_and_counted():
     o = _obs('drone_0', 0, 0, 3)
     assert c.offer(o, 0).kind == 'accepted'
     assert c.offer(o, 0).kind == 'duplicate'
-    assert c.offer(_obs('drone_0', 0, 0, 3, ppm=6.0), 0).kind == 'invalid'  # a different reading
+    assert c.offer(_obs('drone_0', 0, 0, 3, ppm=6.0), 0).kind == 'conflict'  # a different reading
     assert c.offer(_obs('drone_9', 0, 0, 3), 0).kind == 'unknown'
     assert c.offer(_obs('drone_1', 1, 0, 4), 0).kind == 'future'
     assert c.offer(_obs('drone_1', 0, 1, 4), 0).kind == 'future'
@@ -53,7 +53,7 @@ def test_keys_and_duplicates_are_refused_and_counted():
     c.close_slot(1.0)
     assert c.offer(_obs('drone_1', 0, 0, 4), 2).kind == 'duplicate'  # a late re-send
     assert c.offer(_obs('drone_1', 0, 0, 4, ppm=9.0), 2).kind == 'stale'
-    assert c.counters == {'accepted': 2, 'duplicate': 2, 'invalid': 1, 'unknown': 1,
+    assert c.counters == {'accepted': 2, 'duplicate': 2, 'conflict': 1, 'unknown': 1,
                           'future': 2, 'stale': 1}
 
 

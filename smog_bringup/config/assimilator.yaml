@@ -28,7 +28,8 @@ assimilator:
     max_missed: 3              # a drone skipped this many slots in a row is lost for the episode
     ppm_max: 10000.0           # readings above this are refused as implausible: the sensor's range, ppm
     max_ppm_per_m: 100.0       # readings changing faster than this between a drone's two cells are refused as implausible, ppm/m (0 = no limit; the steepest benchmark plume: 9.9)
-    check_publishers: true     # refuse protocol messages while a node other than their speaker publishes on their topic (smog_common/speakers.py); false for a hand-driven node
+    security: true             # sign every protocol message and take only messages that prove their sender (docs/security.md); false: none is signed or checked
+    keystore: ""               # the mission keystore (python -m smog_common.keystore create DIR --drones N); '' = $SMOG_KEYSTORE
     resend_s: 1.0              # while a slot waits, publish the background, the episode start and the last state again this often (at-least-once); 0 = never
     journal: ""                # append every accepted observation and decision here (fsync per slot); a restarted assimilator rebuilds its state from it ("" = none)
     altitude_m: 2.0            # z of published positions and maps

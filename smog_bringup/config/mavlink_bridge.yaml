@@ -20,5 +20,6 @@
     seed: 0                         # the mission seed: drone i draws noise stream i of it
     status_period_s: 0.5            # DroneStatus period on <ns>/status
     resend_s: 1.0                   # s between re-sends of the latest observation until a newer waypoint is flown (at-least-once delivery); 0 = never re-send
-    check_publishers: true          # refuse protocol messages while a node other than their speaker publishes on their topic (smog_common/speakers.py); false for a hand-driven node
+    security: true                  # sign every protocol message and take only messages that prove their sender (docs/security.md); false: none is signed or checked
+    keystore: ""                    # the mission keystore (python -m smog_common.keystore create DIR --drones N); '' = $SMOG_KEYSTORE
     max_sample_age_s: 1.0           # s: an arrival seen later than this (or while the link is down) is not sensed; the vehicle is sent to the cell again for a fresh position

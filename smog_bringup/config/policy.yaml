@@ -19,6 +19,7 @@
     bias: over                   # train: the assimilator's bias (the support of the atoms)
     scheme: difference           # train: the assimilator's reward scheme (the support)
     threads: 1                   # train: torch intra-op threads
-    check_publishers: true       # refuse protocol messages while a node other than their speaker publishes on their topic (smog_common/speakers.py); false for a hand-driven node
+    security: true               # sign every protocol message and take only messages that prove their sender (docs/security.md); false: none is signed or checked
+    keystore: ""                 # the mission keystore (python -m smog_common.keystore create DIR --drones N); '' = $SMOG_KEYSTORE
     resend_s: 1.0                # s between re-sends of the latest waypoint until a newer state is accepted (at-least-once delivery); 0 = never re-send
     max_cells: 1000000           # the largest map accepted before the grid is known (a bigger message is refused unread); then the grid bounds them

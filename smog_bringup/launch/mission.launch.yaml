@@ -135,6 +135,15 @@ launch:
     default: 'true'
     description: "Publish the maps, drones and tracks as standard messages for RViz and Foxglove (/smog/view/*; the views node)"
     choice: [{value: 'true'}, {value: 'false'}]
+- arg:
+    name: security
+    default: 'true'
+    description: "Sign every protocol message and take only messages that prove their sender (docs/security.md); false: none is signed or checked, and any node on the network can steer the mission"
+    choice: [{value: 'true'}, {value: 'false'}]
+- arg:
+    name: keystore
+    default: $(env SMOG_KEYSTORE '')
+    description: "The mission keystore (python -m smog_common.keystore create DIR --drones N); '' with security: smog's launcher makes a fresh one for the launch"
 
 # Parameter values made of substitutions are typed by YAML rules: "'$(var x)'" keeps a string
 # a string (mode:=1, a numeric checkpoint name), float() keeps a double a double (time_scale:=1).
@@ -168,6 +177,8 @@ launch:
     - {name: viewers, value: $(var viewers)}
     - {name: alpha, value: "$(eval 'float($(var alpha))')"}
     - {name: delta, value: "$(eval 'float($(var delta))')"}
+    - {name: security, value: $(var security)}
+    - {name: keystore, value: "'$(var keystore)'"}
 
 # Standard-message views for RViz and Foxglove (smog_bringup/views_node.py); views:=false drops it.
 - node:
@@ -179,6 +190,8 @@ launch:
     output: screen
     param:
     - {name: n_drones, value: $(var n_drones)}
+    - {name: security, value: $(var security)}
+    - {name: keystore, value: "'$(var keystore)'"}
 
 - group:
     if: "$(eval '$(var n_drones) > 0')"
@@ -201,6 +214,8 @@ launch:
         - {name: next_scenario, value: "'$(var next_scenario)'"}
         - {name: switch_episode, value: $(var switch_episode)}
         - {name: seed, value: $(var seed)}
+        - {name: security, value: $(var security)}
+        - {name: keystore, value: "'$(var keystore)'"}
     - executable: &sitl
         if: "$(eval '\"$(var vehicle)\" == \"sitl\"')"
         cmd: >-
@@ -225,6 +240,8 @@ launch:
         - {name: map_origin, value: $(var map_origin)}
         - {name: scenario, value: "'$(var scenario)'"}
         - {name: seed, value: $(var seed)}
+        - {name: security, value: $(var security)}
+        - {name: keystore, value: "'$(var keystore)'"}
     - node: &policy
         pkg: smog_planner
         exec: policy
@@ -246,6 +263,8 @@ launch:
         - {name: run_dir, value: "'$(var run_dir)'"}
         - {name: checkpoint_every, value: $(var checkpoint_every)}
         - {name: init_checkpoint, value: "'$(var init_checkpoint)'"}
+        - {name: security, value: $(var security)}
+        - {name: keystore, value: "'$(var keystore)'"}
 
 - group:
     if: "$(eval '$(var n_drones) > 1')"

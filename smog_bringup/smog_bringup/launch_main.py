@@ -3,7 +3,10 @@
     python -m smog_bringup.launch_main [FILE | PKG FILE] [name:=value ...] [--dry-run] [--show-args]
     ros2 run smog_bringup launch ...     (the same: smog_bringup's console script `launch`)
 
-With no FILE, runs smog_bringup's installed mission.launch.yaml. PKG FILE finds FILE in the
+With no FILE, runs smog_bringup's installed mission.launch.yaml. A mission file that takes
+`security` and `keystore` is secured with a fresh keystore, made for the launch in its
+parameter folder and removed with it, unless keystore:=DIR (or $SMOG_KEYSTORE) names one or
+security:=false. PKG FILE finds FILE in the
 package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
 (0 clean, 1 a process failed), or 2 when the file or its arguments are wrong.
 """
@@ -15,6 +18,7 @@ import sys
 import tempfile
 
 from smog_bringup import launcher
+from smog_common import keystore
 
 PARAMS_DIR_ENV = 'SMOG_LAUNCH_PARAMS_DIR'
 DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_bringup', 'mission.launch.yaml'
@@ -51,6 +55,31 @@ def launch_file(positional: list) -> str:
     raise launcher.LaunchError(f'expected FILE or PKG FILE, got {positional}')
 
 
+def with_keystore(description, arguments: list, folder: str, say=print) -> list:
+    """The arguments, plus keystore:=a fresh keystore in `folder` when the file takes one, the
+    mission is secured (security is not false) and no keystore is named (nor $SMOG_KEYSTORE)."""
+    declared = {a.name: a for a in description.arguments}
+    if not {'security', 'keystore', 'n_drones'} <= set(declared):
+        return arguments
+    given = dict(w.split(':=', 1) for w in arguments)
+    security = given.get('security', (declared['security'].default or '').strip("'"))
+    if security.lower() == 'false' or given.get('keystore') or \
+            ('keystore' not in given and os.environ.get(keystore.KEYSTORE_ENV)):
+        return arguments
+    n = given.get('n_drones', (declared['n_drones'].default or '').strip("'"))
+    try:
+        n_drones = int(n)
+    except ValueError:
+        raise launcher.LaunchError(f'n_drones {n!r} is no number of drones') from None
+    root = os.path.join(folder, 'keystore')
+    try:
+        mission = keystore.create(root, n_drones)
+    except keystore.KeystoreError as exc:
+        raise launcher.LaunchError(str(exc)) from None
+    say(f'[INFO] [launch]: a fresh keystore for this launch (mission {mission}): {root}')
+    return [w for w in arguments if not w.startswith('keystore:=')] + [f'keystore:={root}']
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog='launch', description='Run a ROS 2 YAML launch file (a subset of '
@@ -84,6 +113,7 @@ def main(argv=None) -> int:
     params_dir = given or tempfile.mkdtemp(prefix='smog_launch_')
     try:
         try:
+            arguments = with_keystore(description, arguments, params_dir)
             specs = description.resolve(arguments, params_dir=params_dir)
         except launcher.LaunchError as exc:
             print(f'launch: error: {exc}', file=sys.stderr)

@@ -39,6 +39,7 @@ from smog_common.convert import FRAME_ID, map_values
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig
 from smog_common.params import param
+from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 SCALE = 100
 UNKNOWN = -1
@@ -56,6 +57,8 @@ class ViewsParams:
 
     n_drones: int = param(MissionConfig().n_drones, 'the fleet drone_0 .. drone_<n_drones - 1> '
                           'whose waypoints and observations are drawn')
+    security: bool = param(True, SECURITY_DOC)
+    keystore: str = param('', KEYSTORE_DOC)
 
     def __post_init__(self):
         if self.n_drones < 1:

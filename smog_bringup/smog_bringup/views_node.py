@@ -14,7 +14,8 @@ published (tf2_msgs is not among the installed packages): a viewer with 'map' as
 or display frame draws the views as they are (tf2 needs no transform from a frame to itself).
 A view is converted and published only while it has a subscriber, and a new subscriber is sent
 the current one at once.
-Parameters: views.ViewsParams (n_drones).
+Every message is verified first (smog_common/secure.py): the views show only what the
+mission's own nodes sent. Parameters: views.ViewsParams (n_drones, security, keystore).
 """
 from nav_msgs.msg import OccupancyGrid
 from rclpy.event_handler import PublisherEventCallbacks
@@ -27,6 +28,7 @@ from smog_common.convert import map_grid, map_values
 from smog_common.diagnostics import Refusals
 from smog_common.mission import drone_ids
 from smog_common.params import declare
+from smog_common.secure import Security
 from smog_common.spin import run
 from smog_msgs.msg import EpisodeStart, GlobalState, Observation, PollutionMap, Waypoint
 
@@ -67,24 +69,29 @@ class View:
 class ViewsNode(Node):
     def __init__(self):
         super().__init__('views')
-        self.ids = drone_ids(declare(self, views.ViewsParams).n_drones)
+        p = declare(self, views.ViewsParams)
+        self.ids = drone_ids(p.n_drones)
         self.scene = views.Scene(self.ids)
         self.refusals = Refusals(self.get_logger())
+        self.security = guard = Security(self, p.security, p.keystore, self.refusals)
         self.maps = {}   # name -> the latest PollutionMap
         self.legends = {}  # name -> (the map, its scale marker): made once per map, when watched
         self.grids = {name: View(self, OccupancyGrid, GRID_TOPIC.format(name), qos.LATEST,
                                  lambda name=name: self._grid(name)) for name in MAPS}
         self.markers = View(self, MarkerArray, MARKERS_TOPIC, MARKERS_QOS, self._markers)
         for name, topic in MAPS.items():
-            self.create_subscription(PollutionMap, topic,
-                                     lambda m, name=name: self.on_map(name, m), qos.LATEST)
-        self.create_subscription(EpisodeStart, topics.EPISODE_START, self.on_start, qos.LATEST)
+            self.create_subscription(PollutionMap, *guard.guard(
+                topic, f'{name} map', lambda m, name=name: self.on_map(name, m)), qos.LATEST)
+        self.create_subscription(EpisodeStart, *guard.guard(
+            topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST)
         self.state_sub = None
         for d in self.ids:
-            self.create_subscription(Waypoint, f'/{d}/{topics.WAYPOINT}',
-                                     lambda m, d=d: self.on_waypoint(m, d), qos.EVENTS)
-            self.create_subscription(Observation, f'/{d}/{topics.OBSERVATION}',
-                                     lambda m, d=d: self.on_observation(m, d), qos.EVENTS)
+            self.create_subscription(Waypoint, *guard.guard(
+                f'/{d}/{topics.WAYPOINT}', 'waypoint', lambda m, d=d: self.on_waypoint(m, d)),
+                qos.EVENTS)
+            self.create_subscription(Observation, *guard.guard(
+                f'/{d}/{topics.OBSERVATION}', 'observation',
+                lambda m, d=d: self.on_observation(m, d)), qos.EVENTS)
 
     def _grid(self, name):
         return views.grid_msg(self.maps[name]) if name in self.maps else None
@@ -110,8 +117,8 @@ class ViewsNode(Node):
         # `viewers` nodes subscribe it, and this node must not stand in for a recorder the
         # mission waits for. Its latest state (transient_local) still comes.
         if self.state_sub is None:
-            self.state_sub = self.create_subscription(GlobalState, topics.GLOBAL_STATE,
-                                                      self.on_state, qos.LATEST)
+            self.state_sub = self.create_subscription(GlobalState, *self.security.guard(
+                topics.GLOBAL_STATE, 'global state', self.on_state), qos.LATEST)
 
     def on_state(self, msg: GlobalState):
         try:

@@ -411,14 +411,16 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'run_dir': '', 'scenario': '', 'next_scenario': '',
                                 'switch_episode': 0, 'silence_s': 10.0,
                                 'slot_timeout_s': 120.0, 'journal': '', 'viewers': 0,
-                                'alpha': 0.3, 'delta': 0.014}
+                                'alpha': 0.3, 'delta': 0.014, 'security': True, 'keystore': ''}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'scenario': '',
-                                'next_scenario': '', 'switch_episode': 0, 'seed': 7}
+                                'next_scenario': '', 'switch_episode': 0, 'seed': 7,
+                                'security': True, 'keystore': ''}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
                                 'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014,
                                 'budget': 2000.0, 'preset': 'quick', 'scheme': 'difference',
                                 'run_dir': '',
-                                'checkpoint_every': 1000, 'init_checkpoint': ''}
+                                'checkpoint_every': 1000, 'init_checkpoint': '',
+                                'security': True, 'keystore': ''}
     assert specs[4].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
                                  str(smog_prefix / 'share/smog_bringup/config/drone.yaml')]
@@ -432,7 +434,7 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
         'sitl_binary', 'sitl_speedup',
         'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
         'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'scheme',
-        'checkpoint_every', 'init_checkpoint', 'views']
+        'checkpoint_every', 'init_checkpoint', 'views', 'security', 'keystore']
     specs = description.resolve(params_dir=str(tmp_path))
     assert len(specs) == 8
     assert len(description.resolve(['n_drones:=8'], params_dir=str(tmp_path))) == 18
@@ -613,3 +615,22 @@ def test_a_required_process_with_respawn_comes_back_and_ends_the_launch_when_don
         env=f"[{{name: SMOG_MARK, value: '{tmp_path / 'mark'}'}}]") + '\n', name='spent.yaml')
     assert run(resolve(spent), stdout=io.StringIO(), stderr=io.StringIO(),
                handle_signals=False) == 1
+
+
+def test_a_secured_mission_gets_a_fresh_keystore_unless_one_is_named(tmp_path, monkeypatch):
+    from smog_bringup.launch_main import with_keystore
+    from smog_common import keystore
+    monkeypatch.delenv(keystore.KEYSTORE_ENV, raising=False)
+    description = LaunchDescription(str(MISSION))
+    lines = []
+    got = with_keystore(description, ['n_drones:=2'], str(tmp_path / 'a'), lines.append)
+    root = str(tmp_path / 'a' / 'keystore')
+    assert got == ['n_drones:=2', f'keystore:={root}'] and root in lines[0]
+    trust = keystore.load_trust(root)
+    assert '/drone_1/policy' in trust.keys and '/drone_2/policy' not in trust.keys
+    # Named, from the environment, or security off: nothing is made.
+    for words in (['keystore:=/k'], ['security:=false']):
+        assert with_keystore(description, words, str(tmp_path / 'b')) == words
+    monkeypatch.setenv(keystore.KEYSTORE_ENV, '/k')
+    assert with_keystore(description, [], str(tmp_path / 'c')) == []
+    assert not (tmp_path / 'b').exists() and not (tmp_path / 'c').exists()

@@ -162,7 +162,8 @@ def test_schema_text_of_a_nested_type_is_rosbag2s():
     assert parts[0] == _installed('smog_msgs/GlobalState')   # the type itself, no delimiter
     names = [p.split('\n', 1)[0] for p in parts[1:]]
     # depth first, each level's dependencies in sorted order, each type once:
-    assert names == ['MSG: geometry_msgs/Point', 'MSG: smog_msgs/PollutionMap',
+    assert names == ['MSG: geometry_msgs/Point', 'MSG: smog_msgs/Auth',
+                     'MSG: smog_msgs/PollutionMap',
                      'MSG: std_msgs/Header', 'MSG: builtin_interfaces/Time']
     for name, part in zip(names, parts[1:]):
         assert part.split('\n', 1)[1] == _installed(name[len('MSG: '):])

@@ -1,7 +1,9 @@
 """Refused messages, counted by kind and logged once with their reason, for /diagnostics.
 
 Every node refuses what it cannot use (stale, future, duplicate, invalid ...) the same way:
-a duplicate is routine and logged at debug, anything else is a warning a person should see.
+a duplicate is routine and logged at debug, a 'conflict' (two different messages under one
+protocol key, both proven to come from their sender: it equivocates, or its key is stolen) is
+an alarm at error, anything else is a warning a person should see.
 """
 from __future__ import annotations
 
@@ -39,6 +41,8 @@ class Refusals:
         # Two call sites: rclpy fixes a call site's severity at its first enabled call.
         if kind == 'duplicate':
             self.logger.debug(f'{what} refused ({kind}): {reason}')
+        elif kind == 'conflict':
+            self.logger.error(f'{what} refused ({kind}): {reason}')
         else:
             self.logger.warning(f'{what} refused ({kind}): {reason}')
 

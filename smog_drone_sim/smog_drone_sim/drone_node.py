@@ -16,7 +16,6 @@ from smog_common.convert import drone_id_from_namespace, max_message_bytes, obse
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
-from smog_common.speakers import ASSIMILATOR
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, GlobalState, Waypoint
 
@@ -72,9 +71,8 @@ class DroneNode(Node):
         # and a drone must not stand in for one of them. Serialized (raw): the size is
         # checked before anything is allocated.
         if self.state_sub is None:
-            self.state_sub = self.create_subscription(GlobalState, *self.speakers.guard(
-                topics.GLOBAL_STATE, 'global state', self.on_state, ASSIMILATOR), qos.EVENTS,
-                raw=True)
+            self.state_sub = self.create_subscription(GlobalState, topics.GLOBAL_STATE,
+                                                      self.on_state, qos.EVENTS, raw=True)
 
     def on_state(self, raw: bytes):
         limit = max_message_bytes(self.core.grid.n, 2)
@@ -85,7 +83,8 @@ class DroneNode(Node):
             m = deserialize_message(raw, GlobalState)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
-        if not self.core.behind(m.episode, m.step):
+        if not self.security.admits(topics.GLOBAL_STATE, m, 'global state') or \
+                not self.core.behind(m.episode, m.step):
             return
         what = f'global state (episode {m.episode}, step {m.step})'
         try:
@@ -193,7 +192,8 @@ class DroneNode(Node):
                 if self.core.fleet.b_max[0] > 0 else 0.0
         self.status_pub.publish(m)
         self.diag_pub.publish(diagnostics_msg(f'drone {self.drone_id}',
-                                              dict(self.refusals.counts, resent=self.resend.resent),
+                                              dict(self.refusals.counts, resent=self.resend.resent,
+                                                   signed=self.security.signed),
                                               now.to_msg()))
 
 

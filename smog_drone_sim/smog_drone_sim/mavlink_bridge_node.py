@@ -147,7 +147,8 @@ class MavlinkBridgeNode(Node):
         m.header.stamp, m.header.frame_id = now, 'map'
         m.position.x, m.position.y, m.position.z = (float(v) for v in s.position)
         self.status_pub.publish(m)
-        c = dict(self.refusals.counts, resent=self.resend.resent, phase=s.phase, link=s.link,
+        c = dict(self.refusals.counts, resent=self.resend.resent, signed=self.security.signed,
+                 phase=s.phase, link=s.link,
                  recovery=s.recovery, link_returns=s.recoveries)
         level = 0 if s.link == 'ok' and not s.error else 2
         self.diag_pub.publish(diagnostics_msg(f'mavlink_bridge {self.drone_id}', c, now,

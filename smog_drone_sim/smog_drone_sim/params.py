@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
-from smog_common.speakers import CHECK_DOC
+from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 _M = MissionConfig()
 # pymavlink's URL schemes (mavutil.mavlink_connection): those with a HOST:PORT, and the rest.
@@ -68,7 +68,8 @@ class DroneParams:
     altitude_m: float = param(2.0, 'sensing height reported in positions (FFT07 detectors: 2 m)')
     status_period_s: float = param(0.5, 'heartbeat period on <ns>/status')
     resend_s: float = param(1.0, RESEND_DOC)
-    check_publishers: bool = param(True, CHECK_DOC)
+    security: bool = param(True, SECURITY_DOC)
+    keystore: str = param('', KEYSTORE_DOC)
 
     def __post_init__(self):
         _require(self, at_least_0=('switch_episode', 'hover_s', 'time_scale', 'sensor_noise_std',
@@ -107,7 +108,8 @@ class BridgeParams:
     seed: int = param(_M.seed, 'the mission seed: drone i draws noise stream i of it')
     status_period_s: float = param(0.5, 'DroneStatus period on <ns>/status')
     resend_s: float = param(1.0, RESEND_DOC)
-    check_publishers: bool = param(True, CHECK_DOC)
+    security: bool = param(True, SECURITY_DOC)
+    keystore: str = param('', KEYSTORE_DOC)
     max_sample_age_s: float = param(1.0, 's: an arrival seen later than this (or while the '
                                     'link is down) is not sensed; the vehicle is sent to the '
                                     'cell again for a fresh position')

@@ -76,7 +76,7 @@ class SimDrone:
         if episode == self.episode:
             if plan == self.plan:
                 return Rejection('duplicate', f'episode {episode} already started')
-            return Rejection('invalid', f'episode {episode} already started with another plan')
+            return Rejection('conflict', f'episode {episode} already started with another plan')
         i = ids.index(self.drone_id)
         if not len(ids) == len(start_cells) == len(budgets):
             return Rejection('invalid', f'episode {episode}: {len(ids)} drones, '
@@ -138,7 +138,7 @@ class SimDrone:
             if self.order == 'resumed':
                 return Rejection('stale', f'step {step} taken from the assimilator\'s record')
             # A refused waypoint never displaces the one flown with its key.
-            return Rejection('invalid', f'step {step} already flown to another waypoint')
+            return Rejection('conflict', f'step {step} already flown to another waypoint')
         if step != self.step + 1:
             kind = 'stale' if step < self.step else 'future'
             return Rejection(kind, f'waypoint for step {step}, next step is {self.step + 1}')

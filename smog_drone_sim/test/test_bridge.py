@@ -60,7 +60,7 @@ def test_forged_and_illegal_waypoints_land_and_report_nothing_sensed(cell, land)
     assert order.land and order.illegal == (not land) and d.pending is None
     r = d.landed_reading(order, (75.0, 25.0, 10.0))
     assert r.landed and math.isnan(r.ppm) and (r.cell, r.budget_remaining) == (1, 120.0)
-    assert d.waypoint(0, 1, 11, False).kind == 'invalid'  # the real one comes: no displacing
+    assert d.waypoint(0, 1, 11, False).kind == 'conflict'  # the real one comes: no displacing
     assert d.waypoint(0, 1, cell, land).kind == 'duplicate'
     assert d.plan.last is r
     unknown = d.landed_reading(d.force_land() or order, (math.nan,) * 3)
@@ -80,7 +80,7 @@ def test_waypoints_while_flying_are_judged_by_their_key():
     d.arrived((75.0, 25.0, 10.0), 0.0, **FRESH)
     d.waypoint(0, 1, 11, False)
     assert d.waypoint(0, 1, 11, False).kind == 'duplicate'
-    assert d.waypoint(0, 1, 12, False).kind == 'invalid'  # its key is taken: not displaced
+    assert d.waypoint(0, 1, 12, False).kind == 'conflict'  # its key is taken: not displaced
     assert d.waypoint(0, 0, 11, False).kind == 'stale'
     assert d.waypoint(0, 2, 12, False).kind == 'busy'
     assert d.pending == Order(0, 1, 11, False)

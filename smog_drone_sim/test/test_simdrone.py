@@ -41,7 +41,7 @@ def test_keys():
     assert d.fly(0, 1, 11, False).cell == 11
     assert d.fly(0, 1, 11, False).kind == 'duplicate'
     assert d.start(0, ['drone_0', 'drone_1'], [0, 10], [120.0, 160.0]).kind == 'duplicate'
-    assert d.start(0, ['drone_1'], [5], [100.0]).kind == 'invalid'  # the same key, another plan
+    assert d.start(0, ['drone_1'], [5], [100.0]).kind == 'conflict'  # the same key, another plan
     assert d.start(1, ['drone_0'], [5], [100.0]).kind == 'invalid'
     assert SimDrone('x', GRID, TRUTH).fly(0, 1, 3, False).kind == 'not_started'
 

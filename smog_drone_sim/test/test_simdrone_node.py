@@ -37,16 +37,19 @@ def test_a_bad_parameter_is_one_fatal_line_and_exit_1(exe, param, reason):
     assert len(lines) == 1 and lines[0].startswith('[FATAL] [') and reason in lines[0], lines
 
 
-def test_a_forged_landing_is_resent_until_a_newer_episode_starts():
+def test_a_forged_landing_is_resent_until_a_newer_episode_starts(tmp_path):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.serialization import serialize_message
 
-    from smog_common import qos
+    from smog_common import keystore, qos
+    from smog_common.secure import hand_driven
     from smog_msgs.msg import EpisodeStart, Observation, Waypoint
 
+    keys = str(tmp_path / 'keystore')
+    keystore.create(keys, 1)
     drone = subprocess.Popen([_exe('drone'), '--ros-args', '-r', '__ns:=/drone_0',
-                              '-p', 'resend_s:=1.0', '-p', 'check_publishers:=false'],
+                              '-p', 'resend_s:=1.0', '-p', f'keystore:={keys}'],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     context = rclpy.Context()  # its own: other tests of this process share the default one
     rclpy.init(context=context)
@@ -59,8 +62,12 @@ def test_a_forged_landing_is_resent_until_a_newer_episode_starts():
             Observation, '/drone_0/observation',
             lambda m: got.append((time.monotonic(), (m.episode, m.step), serialize_message(m),
                                   m)), qos.EVENTS)
-        start = node.create_publisher(EpisodeStart, '/smog/episode_start', qos.LATEST)
-        wp = node.create_publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
+        # Hand-driven, as the assimilator and drone_0's policy: their keys sign.
+        centre = rclpy.create_node('assimilator', context=context)
+        policy = rclpy.create_node('policy', namespace='/drone_0', context=context)
+        start = hand_driven(centre, keys).publisher(EpisodeStart, '/smog/episode_start',
+                                                    qos.LATEST)
+        wp = hand_driven(policy, keys).publisher(Waypoint, '/drone_0/waypoint', qos.EVENTS)
 
         def spin_until(predicate, timeout, what):
             deadline = time.monotonic() + timeout
@@ -93,7 +100,8 @@ def test_a_forged_landing_is_resent_until_a_newer_episode_starts():
         assert all(g[0] <= t_new for g in landings), 'the landing outlived its episode'
         m = landings[0][3]
         assert m.landed and math.isnan(m.ppm) and (m.cell, m.budget_remaining) == (10, 500.0)
-        node.destroy_node()
+        for n in (node, centre, policy):
+            n.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
         drone.send_signal(2)

@@ -62,7 +62,7 @@ def test_a_forged_land_is_flown_reported_and_resent_until_the_slot_takes_it():
     assert d.sent[1:] == [forged] * 3 and all(m is forged for m in d.sent[1:])
     # The policy's waypoint 1 comes: it cannot displace the landing, and re-sends it at once.
     real = d.waypoint(0, 1, 11)
-    assert real.kind == 'invalid' and d.core.last is forged and d.sent[-1] is forged
+    assert real.kind == 'conflict' and d.core.last is forged and d.sent[-1] is forged
     assert len(d.sent) == 5
     assert d.waypoint(0, 1, land=True).kind == 'duplicate' and len(d.sent) == 6
     assert d.waypoint(0, 2, 12).kind == 'landed' and len(d.sent) == 6
@@ -121,7 +121,7 @@ def test_episode_starts_duplicate_stale_and_forged():
     d = Drone()
     start = d.start(0)
     assert d.start(0).kind == 'duplicate' and d.sent == [start, start]
-    assert d.start(0, cells=(11,)).kind == 'invalid'  # the same episode, another plan
+    assert d.start(0, cells=(11,)).kind == 'conflict'  # the same episode, another plan
     assert d.core.fleet.cells[0] == 10 and d.core.plan == (('drone_0',), (10,), (BUDGET,))
     assert d.waypoint(0, 0, 11).kind == 'invalid'  # step 0 is the start, not a waypoint
     d.start(1)

@@ -8,6 +8,9 @@ uint8 LINK_LOST=3
 # stamp: time of the report; frame_id: the map frame ("map").
 std_msgs/Header header
 
+# Who sent it, proven (Auth.msg): checked by every receiver before anything else.
+Auth auth
+
 # The drone's name, e.g. "drone_0".
 string drone_id
 

@@ -4,6 +4,9 @@
 # stamp: time of the analysis; frame_id: the map frame ("map").
 std_msgs/Header header
 
+# Who sent it, proven (Auth.msg): checked by every receiver before anything else.
+Auth auth
+
 # Episode number, counting from 0.
 uint32 episode
 
@@ -21,6 +24,10 @@ float64[] budgets
 
 # False for a drone that has landed or was marked lost.
 bool[] active
+
+# True for a drone the assimilator marked lost (silent, a dead link, or too many missed
+# slots): it is inactive but did not land by itself.
+bool[] lost
 
 # The analysis x_a_t (ppm).
 PollutionMap analysis

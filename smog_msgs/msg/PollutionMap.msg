@@ -5,6 +5,10 @@
 
 std_msgs/Header header
 
+# Who sent it, proven (Auth.msg), when the map is sent on its own (/smog/background,
+# /smog/analysis, /smog/variance); empty inside a GlobalState, whose own auth covers it.
+Auth auth
+
 # Number of columns (west to east) and rows (south to north).
 uint32 width
 uint32 height

@@ -3,6 +3,9 @@
 # stamp: time of the analysis; frame_id: the map frame ("map").
 std_msgs/Header header
 
+# Who sent it, proven (Auth.msg): checked by every receiver before anything else.
+Auth auth
+
 # Episode number, counting from 0.
 uint32 episode
 

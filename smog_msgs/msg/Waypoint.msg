@@ -4,6 +4,9 @@
 # stamp: decision time; frame_id: the map frame ("map").
 std_msgs/Header header
 
+# Who sent it, proven (Auth.msg): checked by every receiver before anything else.
+Auth auth
+
 # The drone this waypoint is for, e.g. "drone_0".
 string drone_id
 

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
 from smog_common.params import param
-from smog_common.speakers import CHECK_DOC
+from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 _M = MissionConfig()
 
@@ -46,7 +46,8 @@ class PolicyParams:
     bias: str = param(_M.bias, "train: the assimilator's bias (the support of the atoms)")
     scheme: str = param(_M.scheme, "train: the assimilator's reward scheme (the support)")
     threads: int = param(1, 'train: torch intra-op threads')
-    check_publishers: bool = param(True, CHECK_DOC)
+    security: bool = param(True, SECURITY_DOC)
+    keystore: str = param('', KEYSTORE_DOC)
     resend_s: float = param(1.0, 's between re-sends of the latest waypoint until a newer '
                             'state is accepted (at-least-once delivery); 0 = never re-send')
     max_cells: int = param(1_000_000, 'the largest map accepted before the grid is known (a '

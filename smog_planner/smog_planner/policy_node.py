@@ -32,7 +32,7 @@ from smog_common.convert import drone_id_from_namespace, map_grid, map_values, x
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.resend import Resender
-from smog_common.speakers import ASSIMILATOR, Speakers, policy
+from smog_common.secure import Security
 from smog_common.spin import run
 from smog_msgs.msg import (
     EpisodeStart,
@@ -73,20 +73,18 @@ class PolicyNode(Node):
         # greedy_variance needs has not come.
         self.waiting = None
         self.refusals = Refusals(self.get_logger(), REFUSED)
-        self.pub = self.create_publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
+        self.security = Security(self, p.security, p.keystore, self.refusals)
+        self.pub = self.security.publisher(Waypoint, topics.WAYPOINT, qos.EVENTS)
         self.resend = Resender(p.resend_s, self.pub.publish)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         self.create_timer(1.0, self.publish_diagnostics)
         if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
             self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))
-        self.speakers = Speakers(self, self.refusals, check=p.check_publishers)
         # Serialized (raw): the size is checked before anything is allocated for the content.
-        self.create_subscription(GlobalState, *self.speakers.guard(
-            topics.GLOBAL_STATE, 'global state', self.on_state, ASSIMILATOR), qos.EVENTS,
-            raw=True)
-        self.create_subscription(PollutionMap, *self.speakers.guard(
-            topics.BACKGROUND, 'background map', self.on_background, ASSIMILATOR),
-            qos.LATEST, raw=True)
+        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS,
+                                 raw=True)
+        self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background,
+                                 qos.LATEST, raw=True)
         if self.training:
             # torch, its optimisers (torch._dynamo, on first use) and TensorBoard take seconds
             # to load: now, while the fleet gathers, not in the first slot.
@@ -96,10 +94,10 @@ class PolicyNode(Node):
             from .online import SlotPairing
             torch.optim.Adam([torch.zeros(1, requires_grad=True)])
             self.pairing = SlotPairing()
-            self.create_subscription(RewardSplit, *self.speakers.guard(
-                topics.REWARDS, 'reward split', self.on_rewards, ASSIMILATOR), qos.EVENTS)
-            self.create_subscription(EpisodeStart, *self.speakers.guard(
-                topics.EPISODE_START, 'episode start', self.on_start, ASSIMILATOR), qos.LATEST)
+            self.create_subscription(RewardSplit, *self.security.guard(
+                topics.REWARDS, 'reward split', self.on_rewards), qos.EVENTS)
+            self.create_subscription(EpisodeStart, *self.security.guard(
+                topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST)
             self.status_pub = self.create_publisher(LearnerStatus, topics.LEARNER, qos.STATUS)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
@@ -107,21 +105,23 @@ class PolicyNode(Node):
     def x_b(self):
         return self.gate.background
 
-    def _read(self, raw: bytes, kind, maps: int, what: str):
-        """The message of `raw` bytes (maps: how many maps it carries), or None, refused."""
+    def _read(self, raw: bytes, kind, topic: str, maps: int, what: str):
+        """The message of `raw` bytes from `topic` (maps: how many maps it carries), or None,
+        refused: too big, not such a message, or not proven to come from its sender."""
         limit = self.gate.max_bytes(maps)
         if len(raw) > limit:
             self.refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the {limit} '
                                  f'of {maps} map(s) of {self.gate.max_cells_now} cells')
             return None
         try:
-            return deserialize_message(raw, kind)
+            msg = deserialize_message(raw, kind)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
             self.refusals.refuse('invalid', what, str(e))
             return None
+        return msg if self.security.admits(topic, msg, what) else None
 
     def on_background(self, raw: bytes):
-        msg = self._read(raw, PollutionMap, 1, 'background map')
+        msg = self._read(raw, PollutionMap, topics.BACKGROUND, 1, 'background map')
         if msg is None:
             return
         try:
@@ -140,7 +140,7 @@ class PolicyNode(Node):
             self.advance()
 
     def on_state(self, raw: bytes):
-        m = self._read(raw, GlobalState, 2, 'global state')
+        m = self._read(raw, GlobalState, topics.GLOBAL_STATE, 2, 'global state')
         if m is None:
             return
         try:
@@ -315,9 +315,9 @@ class PolicyNode(Node):
             m = cfg.mission
             self.features, d = CellFeatures(m.alpha, m.delta, m.v0), a * N_FEATURES
             for k in drone_ids[:i]:
-                self.create_subscription(Waypoint, *self.speakers.guard(
+                self.create_subscription(Waypoint, *self.security.guard(
                     f'/{k}/{topics.WAYPOINT}', 'teammate waypoint',
-                    lambda msg, k=k: self.on_pick(msg, k), policy(f'/{k}')), qos.EVENTS)
+                    lambda msg, k=k: self.on_pick(msg, k)), qos.EVENTS)
         try:  # a checkpoint for another mission is no state's fault: the node cannot train
             found = resume(folder, dict(obs_dim=d, n_actions=a, agents=[i]), log.warn,
                            set_aside=True) if folder else None
@@ -376,7 +376,8 @@ class PolicyNode(Node):
 
     def publish_diagnostics(self):
         self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}',
-                                              dict(self.refusals.counts, resent=self.resend.resent),
+                                              dict(self.refusals.counts, resent=self.resend.resent,
+                                                   signed=self.security.signed),
                                               self.get_clock().now().to_msg()))
 
 
