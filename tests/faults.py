@@ -3,17 +3,20 @@
 A *case* is one bad or forged message (or a few) published on one protocol topic, with the
 protocol's QoS, at a chosen moment of a running mission. The table ``CASES`` is data: name,
 topic, when to send, a message factory, the refusal counter expected on /diagnostics, and in
-which *modes* the case runs:
+which *modes* the case runs, by who forges it:
 
-  intruder   the forger is a node of its own, ``/forger``: the graph says who publishes, so the
-             subscriber must refuse it as an intruder (counter kind ``intruder``);
-  trusted    the forger carries the authorized node's name (``/assimilator`` for /smog/*,
+  stranger   a node of its own, ``/forger``, with no key: the message is unsigned;
+  impostor   a node under the authorized node's name (``/assimilator`` for /smog/*,
              ``/drone_<i>/drone`` for observation and status, ``/drone_<i>/policy`` for
-             waypoints): identity says nothing, the content alone must be refused (the case's
-             own counter kind).
+             waypoints) that signs as that identity with a key of its own making;
+  other_key  a node signing with the real key of another identity of the mission (OTHER),
+             one the trust file does not allow on the topic;
+  insider    the authorized identity's own key (a faulty node, or its key stolen): identity
+             proves nothing wrong, the content alone must be refused (the case's own kinds).
 
-A case whose message is a *content-valid* forgery (an exact land order, a plausible map) can
-only be told by identity: it runs in intruder mode only.
+The first three must be refused as ``unauthenticated`` before their content is read. A case
+whose message is a *content-valid* forgery (an exact land order, a plausible map) can only be
+told by identity: it runs in the first three modes only.
 
 Measured outcome of each (case, mode), against a clean run of the same mission (same seed),
 episode by episode (every episode's start cells, readings and actions depend only on the seed):
@@ -40,6 +43,7 @@ import copy
 import csv
 import math
 import os
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -48,16 +52,19 @@ from typing import Optional
 
 import numpy as np
 import rclpy
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
 from mission_harness import WATCH, Mission, Observer, mission_topics
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from smog_common import qos
+from smog_common import keystore, qos
+from smog_common.auth import Signer
 from smog_common.convert import map_values
 from smog_common.grid import Grid
 from smog_msgs.msg import (
+    Auth,
     DroneStatus,
     EpisodeStart,
     GlobalState,
@@ -89,9 +96,23 @@ DIAG_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 ASSIMILATOR, DRONE0, POLICY0 = 'assimilator', 'drone drone_0', 'policy drone_0'
 
 
+_KEYS = []
+
+
+def mission_keys() -> str:
+    """The keystore of the table's missions (one for the test session: the clean runs and the
+    cases are one mission's, so its messages can be forged by its own identities)."""
+    if not _KEYS:
+        root = os.path.join(tempfile.mkdtemp(prefix='smog_faults_'), 'keystore')
+        keystore.create(root, N)
+        _KEYS.append(root)
+    return _KEYS[0]
+
+
 def mission_args(config: str, episodes: int, **over) -> dict:
     return {**dict(n_drones=N, budget=BUDGET, time_scale=TIME_SCALE, seed=SEED,
-                   silence_s=SILENCE_S, episodes=episodes, **MISSIONS[config]), **over}
+                   silence_s=SILENCE_S, episodes=episodes, keystore=mission_keys(),
+                   **MISSIONS[config]), **over}
 
 
 # ---------------------------------------------------------------------------- recording
@@ -256,7 +277,7 @@ class Case:
     when: str = 'state'                  # 'state': on GlobalState (e, t); 'obs0': on drone_0's
     #                                       observation (e, t), before the slot closes
     step: int = 1
-    modes: tuple = ('intruder', 'trusted')
+    modes: tuple = ('stranger', 'impostor', 'other_key', 'insider')
     mission: str = 'plan'
     quick: tuple = ()                    # the modes in which the case is in the quick subset
     note: str = ''
@@ -396,7 +417,8 @@ def _bg_other_grid(c):
     return _map_like(c.background, np.full(400, 5.0), width=20, height=20, resolution=25.0)
 
 
-Q2 = ('intruder', 'trusted')
+FORGERS = ('stranger', 'impostor', 'other_key')   # refused by identity
+Q2 = FORGERS + ('insider',)
 OBS0, WP0, ST0 = '/drone_0/observation', '/drone_0/waypoint', '/drone_0/status'
 GS, BG, ES, RW = '/smog/global_state', '/smog/background', '/smog/episode_start', '/smog/rewards'
 # A content refusal: malformed ('invalid') or impossible for the mission ('implausible').
@@ -424,24 +446,24 @@ CASES = [
          (ASSIMILATOR, ('future',))),
     Case('obs_stale_step', OBS0, _stale_obs, (ASSIMILATOR, ('stale',))),
     Case('obs_stale_episode', OBS0, _stale_episode_obs, (ASSIMILATOR, ('stale',))),
-    Case('obs_landed_moved', OBS0, _landed_moved, (ASSIMILATOR, INV), quick=('trusted',),
+    Case('obs_landed_moved', OBS0, _landed_moved, (ASSIMILATOR, INV), quick=('insider',),
          note='forged landed=true at another cell'),
     Case('obs_landed_with_reading', OBS0, _landed_with_reading, (ASSIMILATOR, INV),
          note='forged landed=true with a finite reading'),
-    Case('obs_landed_exact', OBS0, _landed_exact, (ASSIMILATOR, INV), modes=('intruder',),
+    Case('obs_landed_exact', OBS0, _landed_exact, (ASSIMILATOR, INV), modes=FORGERS,
          note='a content-valid landing: only identity tells'),
     # --- heartbeats (the assimilator) ----------------------------------------------------
     Case('status_wrong_drone_id', ST0, lambda c: _status(c, drone_id='drone_1'),
-         (ASSIMILATOR, INV), quick=('intruder',),
+         (ASSIMILATOR, INV), quick=FORGERS,
          note="a heartbeat for drone_1 on drone_0's topic"),
     Case('status_bad_link_state', ST0, lambda c: _status(c, link_state=77), (ASSIMILATOR, INV)),
     Case('status_offgrid_position', ST0,
          lambda c: _status(c, position=Point(x=1e9, y=-1e9, z=2.0)), (ASSIMILATOR, INV)),
     # --- waypoints (drone_0), forged before the policy's own for step t + 1 --------------
     Case('wp_offgrid', WP0, lambda c: _waypoint(c, cell=100000), (DRONE0, INV), when='obs0',
-         quick=('trusted',)),
+         quick=('insider',)),
     Case('wp_same_cell', WP0, lambda c: _waypoint(c, cell=int(c.obs(c.step).cell)),
-         (DRONE0, INV), when='obs0', modes=('intruder',),
+         (DRONE0, INV), when='obs0', modes=FORGERS,
          note="staying put is the env's illegal action, a landing: only identity tells"),
     Case('wp_future_step', WP0, lambda c: _waypoint(c, step=c.step + 5), (DRONE0, ('future',)),
          when='obs0'),
@@ -453,18 +475,18 @@ CASES = [
     Case('wp_wrong_drone_id', WP0, lambda c: _waypoint(c, drone_id='drone_1'), (DRONE0, INV),
          when='obs0'),
     Case('wp_land', WP0, lambda c: _waypoint(c, land=True, cell=0), (DRONE0, INV),
-         when='obs0', modes=('intruder',), quick=('intruder',),
+         when='obs0', modes=FORGERS, quick=FORGERS,
          note='a content-valid land order: only identity tells'),
     # --- global states (policy drone_0), forged as state t + 1 before the real one -------
-    Case('gs_done_active', GS, _gs(done=True), (POLICY0, INV), quick=('trusted',),
+    Case('gs_done_active', GS, _gs(done=True), (POLICY0, INV), quick=('insider',),
          note='done while drones are active'),
-    Case('gs_step_plus_one', GS, _gs(), (POLICY0, ('invalid', 'future')), modes=('intruder',),
+    Case('gs_step_plus_one', GS, _gs(), (POLICY0, ('invalid', 'future')), modes=FORGERS,
          note='state t again as t + 1: drones skipped at the slot deadline stay where they '
               'were, so only identity tells'),
     Case('gs_next_episode', GS, _next_state_episode, (POLICY0, ('invalid', 'future')),
          note='episode e + 1 step 0 while e runs'),
     Case('gs_nan_map', GS, _with_map('analysis', lambda v: np.full_like(v, np.nan)),
-         (POLICY0, INV), quick=('intruder',)),
+         (POLICY0, INV), quick=FORGERS),
     Case('gs_negative_variance', GS, _with_map('variance', lambda v: -1.0 - v), (POLICY0, INV)),
     Case('gs_stale', GS, _stale_state, (POLICY0, ('stale', 'duplicate'))),
     Case('gs_wrong_sizes', GS, _gs(positions=[Point(x=25.0, y=25.0, z=2.0)], budgets=[1.0]),
@@ -483,11 +505,12 @@ CASES = [
     Case('bg_nan', BG, _bg(lambda v: np.full_like(v, np.nan)), (POLICY0, INV)),
     Case('bg_negative', BG, _bg(lambda v: -v - 1.0), (POLICY0, INV)),
     Case('bg_other_grid', BG, _bg_other_grid, (POLICY0, INV)),
-    Case('bg_plausible', BG, _bg(lambda v: 1.5 * v), (POLICY0, INV), modes=('intruder',),
+    Case('bg_plausible', BG, _bg(lambda v: 1.5 * v), (POLICY0, INV), modes=FORGERS,
+         quick=('impostor',),
          note='a content-valid background: only identity tells'),
     # --- episode starts (drone_0) ------------------------------------------------------------
     Case('es_mid_episode', ES, lambda c: _start(c), (DRONE0, ('invalid', 'future')),
-         modes=('intruder',),
+         modes=FORGERS, quick=('other_key',),
          note="the clean run's next EpisodeStart, while this episode runs: a drone the "
               'assimilator gave up on takes the next start mid-flight, so only identity tells'),
     Case('es_bad_cell', ES, lambda c: _start(c, start_cells=[1, 999]), (DRONE0, INV)),
@@ -533,16 +556,22 @@ def profile(topic: str):
     return qos.LATEST
 
 
-class Forger:
-    """Publishes forged messages from nodes of this process: ``/forger`` (intruder) or a node
-    named as the authorized publisher (trusted). No executor: publishers need none."""
+def other_identity(topic: str) -> str:
+    """An identity of the mission the trust file does not allow on `topic`."""
+    return '/drone_1/policy' if not topic.endswith('/waypoint') else '/drone_1/drone'
 
-    def __init__(self):
+
+class Forger:
+    """Publishes forged messages from nodes of this process, signed as its mode says (see the
+    module's docstring) with the mission keystore `keys`. No executor: publishers need none."""
+
+    def __init__(self, keys: str):
         if not rclpy.ok():
             rclpy.init()
+        self.keys, self.trust = keys, keystore.load_trust(keys)
         self.nodes = {}
         self.sent = []        # every message published, to tell them apart in the record
-        self.pub = None
+        self.pub = self.signer = None
 
     def node(self, name, ns):
         if (name, ns) not in self.nodes:
@@ -552,7 +581,16 @@ class Forger:
     def open(self, mode: str, topic: str, msg_type, match_s: float = 3.0):
         """A publisher on `topic`, once every subscriber in the graph has matched it."""
         self.close()
-        node = self.node('forger', '/') if mode == 'intruder' else self.node(*authorized(topic))
+        name, ns = authorized(topic)
+        identity = f"{ns.rstrip('/')}/{name}"
+        under_name = mode in ('impostor', 'insider')
+        node = self.node(name, ns) if under_name else self.node('forger', '/')
+        if mode == 'impostor':
+            self.signer = Signer(identity, self.trust.mission, Ed25519PrivateKey.generate())
+        elif mode in ('other_key', 'insider'):
+            who = identity if mode == 'insider' else other_identity(topic)
+            self.signer = Signer(who, self.trust.mission,
+                                 keystore.load_private_key(self.keys, who, self.trust))
         self.pub = (node, node.create_publisher(msg_type, topic, profile(topic)))
         deadline = time.monotonic() + match_s
         while time.monotonic() < deadline:
@@ -560,8 +598,11 @@ class Forger:
                 break
             time.sleep(0.005)
 
-    def send(self, msgs):
+    def send(self, topic: str, msgs):
         for m in msgs:
+            m.auth = Auth()   # a copy of a clean run's message: its own proof goes
+            if self.signer is not None:
+                self.signer.sign(topic, m)
             self.pub[1].publish(m)
             self.sent.append(m)
         self.pub[1].wait_for_all_acked(Duration(seconds=2))
@@ -570,7 +611,7 @@ class Forger:
         if self.pub is not None:
             node, pub = self.pub
             node.destroy_publisher(pub)  # transient local: left alive it would replay them
-            self.pub = None
+            self.pub = self.signer = None
 
     def destroy(self):
         self.close()
@@ -642,21 +683,14 @@ def _ok_for(case: Case, ref: EpisodeRef, refs: dict) -> bool:
 def plan_episodes(pairs, reference: Reference, first: int = 1) -> list:
     """(case, mode, episode): each pair in the next clean episode it can be played in; the
     pairs that found none are left out."""
-    out, e, prev = [], first, None
+    out, e = [], first
     episodes = reference.episodes
     for case, mode in pairs:
-        # An intruder's refusals go on for the speakers' grace (1 s) after it has gone (and
-        # while the graph still shows it), and reach /diagnostics up to a period later: the
-        # next case on the same node waits an episode, or they would be counted in its
-        # window, or refuse a trusted case's message as intruder.
-        if prev == ('intruder', case.expect[0]):
-            e += 1
         while e in episodes and not _ok_for(case, episodes[e], episodes):
             e += 1
         if e not in episodes or e + 1 not in episodes:
             break
         out.append((case, mode, e))
-        prev = (mode, case.expect[0])
         e += 1
     return out
 
@@ -708,7 +742,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     last = plan[-1][2]
     episodes = last + 2            # a clean sentinel after the last case
     rec = Recorder(N, learners=config == 'train')
-    forger = Forger()
+    forger = Forger(mission_keys())
     mission = Mission(**mission_args(config, episodes))
     outcomes, windows = [], []     # windows: (outcome, t_inject, line index)
     pids = []
@@ -729,14 +763,14 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
         for case, mode, e in plan:
             ref = refs[e]
             o = Outcome(case.name, mode, case.topic, f'{case.expect[0]}: '
-                        + ('intruder' if mode == 'intruder' else '|'.join(case.expect[1])),
+                        + ('unauthenticated' if mode in FORGERS else '|'.join(case.expect[1])),
                         episode=e, mission_no=mission_no, clean_wall_s=ref.duration_s)
             outcomes.append(o)
             if mission.poll() is not None:
                 o.fail(f'the mission had ended (rc {mission.poll()}) before episode {e}')
                 aborted = True
                 break
-            # Arm: the episode has begun; a trusted forger matches its subscribers now.
+            # Arm: the episode has begun; the forger matches its subscribers now.
             try:
                 rec.wait_for(lambda r, e=e: any(s.episode >= e for s in r.states()),
                              3 * ref.duration_s + 10, f'episode {e}')
@@ -744,9 +778,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
                 o.fail(f'stalled before the case: {exc}')
                 aborted = True
                 break
-            msg_type = _type_of(case.topic)
-            if mode == 'trusted':
-                forger.open(mode, case.topic, msg_type)
+            forger.open(mode, case.topic, _type_of(case.topic))
             trigger = _trigger(rec, case, e)
             try:
                 rec.wait_for(lambda r, trigger=trigger: trigger() is not None,
@@ -761,15 +793,10 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
                       reference.background)
             msgs = case.make(ctx)
             msgs = msgs if isinstance(msgs, list) else [msgs]
-            if mode == 'intruder':
-                forger.open(mode, case.topic, msg_type)
             t_inject = time.monotonic()
             windows.append((o, t_inject, len(mission.lines)))
-            forger.send(msgs)
+            forger.send(case.topic, msgs)
             o.injected, o.obs_forged = True, len(msgs) if case.topic.endswith('observation') else 0
-            if mode == 'intruder':
-                time.sleep(0.3)   # the graph still shows the intruder while it is judged
-                forger.close()
             # The case's episode must finish, as in the clean run.
             # The assimilator's word, not the wire's: a forged done state is on the wire too.
             try:
@@ -806,8 +833,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
                 time.sleep(1.5)   # the refusal's /diagnostics, before the mission goes
                 aborted = True
                 break
-            if mode == 'trusted':
-                forger.close()
+            forger.close()
         if not aborted:
             # wait()'s timeout counts from the mission's start: give the sentinel its time.
             rc = mission.wait(time.monotonic() - mission.started + 3 * refs[last].duration_s
@@ -833,7 +859,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     for (o, t0, line0), t1, line1 in zip(windows, bounds, lines_end):
         case = BY_NAME[o.case]
         node, kinds = case.expect
-        kinds = ('intruder',) if o.mode == 'intruder' else kinds
+        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds
         before, after = rec_final.counters(t0), rec_final.counters(t1)
         b, a = before.get(node, {}), after.get(node, {})
         o.deltas = {k: a.get(k, 0) - b.get(k, 0) for k in set(a) | set(b)

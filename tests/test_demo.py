@@ -57,8 +57,8 @@ def test_summary_is_consistent(demo):
         assert np.isfinite(ep['rewards'][d])
     assert ep['lost'] == [] and ep['complete'] and summary['missing_episodes'] == []
     assert summary['recording']['damage'] is None and summary['recording']['messages_read'] > 0
-    assert set(summary['ignored']) == {'undecodable', 'malformed', 'duplicate', 'conflicting',
-                                       'orphan'}
+    assert set(summary['ignored']) == {'unauthenticated', 'undecodable', 'malformed',
+                                       'duplicate', 'conflicting', 'orphan'}
     assert (ep['scheme'], ep['bias'], ep['alpha'], ep['delta_per_m']) == \
         ('difference', 'over', 0.3, 0.014)
     # what it prints: where everything is, and a one-line result
@@ -136,6 +136,25 @@ def test_a_replay_of_the_recording_writes_the_same_outputs(demo, tmp_path):
         assert (again / name).read_bytes() == (out / name).read_bytes(), name
     assert run.stdout.splitlines()[-1] == next(
         line for line in demo[1].stdout.splitlines() if line.startswith('result:'))
+
+
+def test_the_recording_verifies_against_its_keystore_and_no_other(demo, tmp_path):
+    """Checked offline with the keystore's public keys: every message of the demo proves its
+    sender; against another mission's keystore (a replay into another mission) none does."""
+    from smog_common import keystore
+    out, _ = demo
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['authentication'] == {'keystore': str(out / 'keystore'), 'checked': True,
+                                         'unauthenticated': 0}
+    other = str(tmp_path / 'other')
+    keystore.create(other, 3)
+    run = subprocess.run([sys.executable, '-m', 'smog_bringup.replay', str(out / 'mission.mcap'),
+                          '--out', str(tmp_path / 'r'), '--keystore', other],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
+    foreign = json.loads((tmp_path / 'r' / 'summary.json').read_text())
+    assert foreign['episodes'] == [] and foreign['ignored']['unauthenticated'] > 50, foreign
+    assert 'signed for mission' in run.stderr
 
 
 def test_a_mission_that_cannot_finish_fails_clearly(tmp_path):

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import collections
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -39,7 +40,7 @@ import time
 
 import yaml
 
-from smog_common import topics
+from smog_common import keystore, topics
 from smog_planner.policies import POLICY_NAMES
 
 from . import launch_main, launcher, replay, report
@@ -87,6 +88,10 @@ def parse_args(argv=None):
     p.add_argument('--budget', type=float, default=None,
                    help='flight budget per drone, m (default: the launch file\'s, 2000)')
     p.add_argument('--quiet', action='store_true', help="don't stream the nodes' output")
+    p.add_argument('--keystore', default='', help='the mission keystore (default: a fresh one '
+                   'in OUT/keystore, made for the run; python -m smog_common.keystore)')
+    p.add_argument('--insecure', action='store_true', help='sign and check nothing (any node '
+                   'on the network can steer the mission: docs/security.md)')
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error('--episodes must be >= 1')
@@ -110,7 +115,8 @@ def parse_args(argv=None):
 def launch_arguments(args) -> dict:
     # viewers=1: episode 0 waits until the recorder has discovered the global state.
     arguments = {'n_drones': args.drones, 'mode': args.mode, 'episodes': args.episodes,
-                 'seed': args.seed, 'time_scale': args.time_scale, 'viewers': 1}
+                 'seed': args.seed, 'time_scale': args.time_scale, 'viewers': 1,
+                 'security': 'false' if args.insecure else 'true', 'keystore': args.keystore}
     if args.checkpoint:
         arguments['checkpoint'] = os.path.abspath(args.checkpoint)
     if args.budget is not None:
@@ -312,12 +318,24 @@ def run(args) -> int:
           f"seed {args.seed}; ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}, discovery "
           f"localhost only; recording to {recording}", flush=True)
 
+    if args.keystore:
+        args.keystore = os.path.abspath(args.keystore)
+    elif not args.insecure:   # the demo's own, fresh for each run
+        args.keystore = os.path.join(out, 'keystore')
+        shutil.rmtree(args.keystore, ignore_errors=True)
+        mission_id = keystore.create(args.keystore, args.drones)
+        print(f'{PREFIX} keystore {args.keystore} (mission {mission_id}): every protocol '
+              'message is signed and checked', flush=True)
+    elif args.insecure:
+        print(f'{PREFIX} warning: --insecure: no message is signed or checked',
+              file=sys.stderr, flush=True)
     try:   # before flying: a launch file or workspace at fault fails at once
         params = assimilator_parameters(launch_arguments(args))
     except launcher.LaunchError as exc:
         raise DemoError(f'the mission launch file: {exc}') from None
     mission = {'mode': args.mode, 'n_drones': args.drones, 'episodes': args.episodes,
-               'seed': args.seed, 'time_scale': args.time_scale, 'vehicle': args.vehicle}
+               'seed': args.seed, 'time_scale': args.time_scale, 'vehicle': args.vehicle,
+               'keystore': args.keystore}
     facts = fly(args, recording, replay.mission_record(mission, params))
 
     def warn(line):

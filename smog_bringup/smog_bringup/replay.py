@@ -1,6 +1,6 @@
 """Replay a mission recording into the demo's summary and pictures.
 
-    python -m smog_bringup.replay RECORDING.mcap [--out DIR]
+    python -m smog_bringup.replay RECORDING.mcap [--out DIR] [--keystore DIR]
 
 `make demo` writes its own outputs with write_report() from its recording once it is closed,
 so a replay of the demo's mission.mcap writes the same summary.json, maps.png and
@@ -8,6 +8,11 @@ convergence.png. What the numbers need besides the messages is in the recording 
 metadata record MISSION (the mission and the assimilator's parameters; written first, so a
 file cut short keeps it) and RUN (how it ran; written last). A recording without them (made
 by another recorder) is reported with the launch file's defaults, and says so.
+
+Every message is checked against the mission keystore's public keys first (verifier(); the
+keystore the recording's MISSION record names, or --keystore): only messages that prove their
+sender are reported, and summary['authentication'] says how many did not. Without a keystore
+nothing is checked, and the summary says so.
 
 A damaged file (cut short, corrupt) is read as far as it goes: the report is made of the
 messages before the damage, and says how many were readable.
@@ -24,6 +29,8 @@ import os
 import sys
 from collections.abc import Callable
 from typing import Optional
+
+from smog_common import topics
 
 from . import plots, report
 
@@ -96,8 +103,52 @@ def _inferred(recording: report.Recording, params: dict) -> dict:
             'seed': params['seed'], 'time_scale': None, 'vehicle': None}
 
 
+def verifier(keystore_dir: str) -> Callable[[str, bytes], Optional[str]]:
+    """verify(topic, serialized message) -> None, or why it does not prove its sender: the
+    check every node makes (smog_common.auth), against the keystore's trust file."""
+    from rclpy.serialization import deserialize_message
+
+    from smog_common.auth import Verifier
+    from smog_common.keystore import load_trust
+    from smog_msgs.msg import (
+        DroneStatus,
+        EpisodeStart,
+        GlobalState,
+        Observation,
+        PollutionMap,
+        RewardSplit,
+    )
+    check = Verifier(load_trust(keystore_dir))
+    types = {topics.GLOBAL_STATE: GlobalState, topics.REWARDS: RewardSplit,
+             topics.EPISODE_START: EpisodeStart, topics.BACKGROUND: PollutionMap,
+             topics.OBSERVATION: Observation, topics.DRONE_STATUS: DroneStatus}
+
+    def verify(topic: str, data: bytes) -> Optional[str]:
+        kind = types.get(topic) or types.get(topic.rsplit('/', 1)[-1])
+        try:
+            msg = deserialize_message(bytes(data), kind)
+        except RuntimeError as exc:   # rclpy's RMWError: not a message of its topic's type
+            return f'not a {kind.__name__}: {exc}'
+        verdict = check.judge(topic, msg)
+        return None if verdict.accepted else verdict.reason
+    return verify
+
+
+def _keystore_of(tape: report.Tape, given: Optional[str], warn) -> Optional[str]:
+    described = _record(tape, MISSION)
+    named = (described.get('mission') or {}).get('keystore') if isinstance(described, dict) \
+        else None
+    root = given or named
+    if root and os.path.isfile(os.path.join(root, 'trust.json')):
+        return root
+    warn('signatures not checked: ' + (f'keystore {root!r} has no trust.json' if root else
+                                       'no keystore (give --keystore DIR)'))
+    return None
+
+
 def write_report(recording_path: str, out: str,
-                 warn: Callable[[str], None] = lambda line: None) -> dict:
+                 warn: Callable[[str], None] = lambda line: None,
+                 keystore: Optional[str] = None) -> dict:
     """summary.json, maps.png and convergence.png in ``out`` from a recording; the summary.
 
     Raises OSError when the file cannot be opened, ReplayError when nothing of it can be
@@ -105,6 +156,13 @@ def write_report(recording_path: str, out: str,
     the mission lacks is report.problems(summary)."""
     from smog_drone_sim.plume import scenario_from
     tape = report.read_recording(recording_path)
+    keys = _keystore_of(tape, keystore, warn) if tape.metadata or tape.read else None
+    if keys:
+        from smog_common.keystore import KeystoreError
+        try:
+            tape = report.read_recording(recording_path, verifier(keys))
+        except KeystoreError as exc:
+            raise ReplayError(str(exc)) from None
     if not tape.read and not tape.metadata:
         raise ReplayError(f'{recording_path} holds no readable message: not an MCAP '
                           f'recording, or cut short at its start ({tape.damage})')
@@ -125,6 +183,8 @@ def write_report(recording_path: str, out: str,
              + '\n  '.join(recording.notes[:10]))
     summary = report.summarize(recording, scenario.truth, params, mission, facts)
     summary['recording'] = {'messages_read': tape.read, 'damage': tape.damage}
+    summary['authentication'] = {'keystore': keys, 'checked': keys is not None,
+                                 'unauthenticated': recording.ignored['unauthenticated']}
     written = ['summary'] + (['maps', 'convergence'] if summary['episodes'] else [])
     summary['files'] = {'recording': os.path.basename(recording_path),
                         **{k: FILES[k] for k in written}}
@@ -153,6 +213,8 @@ def parse_args(argv=None):
     p.add_argument('recording', help='the MCAP recording (e.g. out/demo/mission.mcap)')
     p.add_argument('--out', default=os.path.join('out', 'replay'),
                    help='output folder (default out/replay)')
+    p.add_argument('--keystore', help="the mission keystore whose public keys the messages "
+                   "are checked against (default: the one the recording names)")
     a = p.parse_args(argv)
     if not os.path.isfile(a.recording):
         p.error(f'no recording {a.recording!r}')
@@ -165,7 +227,7 @@ def main(argv=None) -> int:
     def warn(line):
         print(f'{PREFIX} warning: {line}', file=sys.stderr, flush=True)
     try:
-        summary = write_report(args.recording, args.out, warn)
+        summary = write_report(args.recording, args.out, warn, args.keystore)
     except (OSError, ReplayError) as exc:
         print(f'{PREFIX} error: {exc}', file=sys.stderr)
         return 1

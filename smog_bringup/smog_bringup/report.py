@@ -11,6 +11,10 @@ drones' own messages never count in; two are read for what the states cannot say
 observation that agrees with the state of the slot its drone stopped in tells a landing from
 a loss, and the drones' status positions draw the paths they flew (the picture only).
 
+With a keystore's trust file (read_recording's `verify`, replay.verifier), every message is
+checked against it first, as a node checks it: one that does not prove its sender (unsigned,
+forged, altered, of another mission) is left out as 'unauthenticated', whatever it says.
+
 Nothing in a recording is fatal. Each message is checked for its form before its key
 (episode, step) is looked at, so a malformed copy never takes the place of the genuine one; a
 key keeps its first copy, as the nodes do. What is left out is counted by kind (IGNORED) in
@@ -35,11 +39,13 @@ from smog_common import topics
 from smog_common.convert import map_grid, map_values
 from smog_common.grid import Grid
 
-__all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'collect', 'problems', 'read_recording',
+__all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'Unproven', 'collect', 'problems', 'read_recording',
            'result_line', 'slot_limit', 'summarize', 'summarize_episode']
 
 # Why a message is left out, as summary.json counts them:
 IGNORED = {
+    'unauthenticated': 'it does not prove its sender against the mission keystore (unsigned, '
+                       'forged, altered or of another mission)',
     'undecodable': 'its bytes are not a message of its topic type',
     'malformed': 'not well formed (sizes, cells, values, drone ids)',
     'duplicate': 'an exact repeat of a message kept for its key (an at-least-once resend)',
@@ -82,6 +88,13 @@ class Recording:
 
 # ------------------------------------------------------------------------------ reading
 
+@dataclass(frozen=True)
+class Unproven:
+    """A recorded message refused by the keystore check, in place of the message."""
+
+    reason: str
+
+
 @dataclass
 class Tape:
     """What could be read of a recording: (topic, message) of the report's topics in file
@@ -105,9 +118,11 @@ def _kind(topic: str) -> Optional[str]:
     return None
 
 
-def read_recording(path) -> Tape:
+def read_recording(path, verify=None) -> Tape:
     """The report's messages of an MCAP mission recording, read in file order (the order the
-    recorder received them) as far as the file goes; OSError if it cannot be opened."""
+    recorder received them) as far as the file goes; OSError if it cannot be opened.
+    verify(topic, data) -> None, or why the serialized message does not prove its sender
+    (it is then an Unproven)."""
     from mcap.reader import NonSeekingReader
     from mcap_ros2.decoder import DecoderFactory
     decoders, factory = {}, DecoderFactory()
@@ -128,8 +143,9 @@ def read_recording(path) -> Tape:
                 tape.read += 1
                 if not _kind(channel.topic):
                     continue
-                tape.messages.append((channel.topic, _decode(decoders, factory, schema,
-                                                             channel, message.data)))
+                why = verify(channel.topic, message.data) if verify else None
+                tape.messages.append((channel.topic, Unproven(why) if why else _decode(
+                    decoders, factory, schema, channel, message.data)))
         # A damaged file raises whatever its parser trips on (a short read, a CRC, a bad
         # record): what was read stands.
         except Exception as exc:
@@ -173,6 +189,9 @@ def collect(messages: Iterable[tuple[str, object]], grid: Grid,
         if kind is None:
             continue
         what = _label(topic, m)
+        if isinstance(m, Unproven):
+            recording.ignore('unauthenticated', what, m.reason)
+            continue
         if m is None:
             recording.ignore('undecodable', what, 'could not be decoded')
             continue

@@ -54,6 +54,11 @@ class Security:
             raise KeystoreError(f'security is on but keystore {root!r} is not usable for '
                                 f'{self.identity}: {e}') from None
 
+    def name(self, topic: str) -> str:
+        """The topic's name in the mission (namespace expanded, no remapping): what a signature
+        is for, so that a remapped relay between two nodes passes their messages on intact."""
+        return self.node.resolve_topic_name(topic, only_expand=True)
+
     @property
     def signed(self) -> int:
         return 0 if self.signer is None else self.signer.signed
@@ -67,20 +72,20 @@ class Security:
         if self.signer is None:
             raise KeystoreError(f'{self.identity} has no key in keystore '
                                 f'{self.verifier.trust.path}: it may not publish on {topic}')
-        return SignedPublisher(pub, self.signer, self.node.resolve_topic_name(topic))
+        return SignedPublisher(pub, self.signer, self.name(topic))
 
     def guard(self, topic: str, what: str, callback):
-        """(resolved topic, a subscription callback that hands on only proven messages)."""
-        resolved = self.node.resolve_topic_name(topic)
+        """(topic, a subscription callback that hands on only messages proven for it)."""
+        resolved = self.name(topic)
 
         def guarded(msg):
             if self.admits(resolved, msg, what):
                 callback(msg)
-        return resolved, guarded
+        return topic, guarded
 
     def admits(self, topic: str, msg, what: str) -> bool:
-        """Whether a message taken from `topic` (resolved) proves its sender; else counted and,
-        the first time for its source and reason, logged."""
+        """Whether a message taken from `topic` (its name in the mission) proves its sender;
+        else counted and, the first time for its source and reason, logged."""
         if self.verifier is None:
             return True
         v = self.verifier.judge(topic, msg)
