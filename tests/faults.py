@@ -763,7 +763,8 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
         for case, mode, e in plan:
             ref = refs[e]
             o = Outcome(case.name, mode, case.topic, f'{case.expect[0]}: '
-                        + ('unauthenticated' if mode in FORGERS else '|'.join(case.expect[1])),
+                        + ('unauthenticated' if mode in FORGERS
+                           else '|'.join(case.expect[1] + ('conflict',))),
                         episode=e, mission_no=mission_no, clean_wall_s=ref.duration_s)
             outcomes.append(o)
             if mission.poll() is not None:
@@ -859,7 +860,9 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     for (o, t0, line0), t1, line1 in zip(windows, bounds, lines_end):
         case = BY_NAME[o.case]
         node, kinds = case.expect
-        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds
+        # An insider's forgery that comes after the genuine message of its key is refused as
+        # a conflict (and logged as an alarm), whatever its content.
+        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds + ('conflict',)
         before, after = rec_final.counters(t0), rec_final.counters(t1)
         b, a = before.get(node, {}), after.get(node, {})
         o.deltas = {k: a.get(k, 0) - b.get(k, 0) for k in set(a) | set(b)

@@ -19,20 +19,26 @@ import numpy as np
 import pytest
 import yaml
 from faults import (
+    ASSIMILATOR,
     N,
     Recorder,
     Rows,
     clean_run,
+    episode_refs,
     episodes_needed,
     mission_args,
     run_cases,
     runs,
     write_table,
 )
+from faults import profile as fault_profile
 from mission_harness import Mission
 
 from smog_bringup.runner import MissionRunner
+from smog_common import keystore
+from smog_common.auth import Signer
 from smog_common.convert import map_values
+from smog_msgs.msg import Auth, DroneStatus
 
 FULL = os.environ.get('SMOG_FAULTS', '') == 'full'
 PAIRS = runs(FULL)
@@ -256,6 +262,137 @@ def test_a_policy_stopped_past_the_slot_timeout_then_resumed():
     assert 'Traceback' not in mission.output, mission.output[-3000:]
     assert during > 0, (f'no global state in the {SLOT_TIMEOUT_S + 3:g} s the policy was '
                         'stopped: the slot waited for it past the slot timeout')
+
+
+@pytest.mark.parametrize('pauses', [(20.0, 60.0)], ids=['20s_then_60s'])
+def test_a_policy_paused_for_long_rejoins_and_the_maps_are_the_clean_runs(pauses):
+    """drone_0's policy SIGSTOPped for 20 s in episode 1 and for 60 s in episode 2 (within the
+    default slot timeout): each slot waits for it, it answers on SIGCONT, nothing refuses it
+    (no name, no graph identity is checked: only signatures), and every episode's maps are
+    the clean run's."""
+    ref = reference('plan', 4)
+    rec = Recorder(N)
+    mission = Mission(**mission_args('plan', 4))
+    refused = {}
+    try:
+        pid = None
+        for episode, pause in zip((1, 2), pauses):
+            _wait_step(rec, episode, 1, 120, f'episode {episode} step 1:\n{mission.tail(20)}')
+            pid = pid or _node_pid(mission, '/drone_0', 'smog_planner')
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(pause)
+            os.kill(pid, signal.SIGCONT)
+        rc = mission.wait(time.monotonic() - mission.started + 120)
+        time.sleep(1.0)   # the last /diagnostics
+        refused = {k: v for k, v in rec.counters(math.inf).get('drone drone_0', {}).items()
+                   if k in ('unauthenticated', 'replayed')}
+    finally:
+        mission.kill()
+        rec.close()
+    equal = [e for e in range(4) if _same(_final_maps(rec, e), _ref_maps(ref, e))]
+    ok = rc == 0 and equal == [0, 1, 2, 3] and not any(refused.values())
+    _fault_row('policy_paused_20s_60s', ok, rc=rc,
+               reasons=f'episodes equal to the clean run: {equal}; refusals: {refused}')
+    assert rc == 0, mission.tail(40)
+    assert equal == [0, 1, 2, 3], f'final maps equal to the clean run only in {equal}'
+    assert not any(refused.values()), f'the resumed policy was refused: {refused}'
+
+
+class Flood:
+    """A stranger on every protocol topic of the mission for as long as it runs: every
+    PERIOD_S, on each topic, a message of the clean run played back, in turn unsigned and
+    signed by the same identity of another mission (a replay of that mission's recording)."""
+
+    PERIOD_S = 0.05
+
+    def __init__(self, ref, other_keys: str):
+        import rclpy
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node('flood')
+        trust = keystore.load_trust(other_keys)
+        signers = {i: Signer(i, trust.mission, keystore.load_private_key(other_keys, i, trust))
+                   for i in trust.keys if trust.topics[i]}
+        e = ref.episodes[1]
+        samples = {'/smog/episode_start': e.start, '/smog/global_state': e.states[1],
+                   '/smog/rewards': e.rewards[1], '/smog/background': ref.background,
+                   '/smog/analysis': e.states[1].analysis, '/smog/variance': e.states[1].variance}
+        for i in range(N):
+            samples[f'/drone_{i}/observation'] = e.obs[(i, 1)]
+            samples[f'/drone_{i}/waypoint'] = e.waypoints[(i, 1)]
+            status = DroneStatus(drone_id=f'drone_{i}', link_state=DroneStatus.LINK_LOST,
+                                 flight_mode='SIM', position=e.obs[(i, 1)].position)
+            samples[f'/drone_{i}/status'] = status
+        self.plan = []   # (publisher, [unsigned copy, other mission's copy])
+        for topic, msg in samples.items():
+            copies = []
+            for sign in (False, True):
+                m = copy.deepcopy(msg)
+                m.auth = Auth()
+                if sign:
+                    who = next(i for i, s in trust.topics.items() if topic in s)
+                    signers[who].sign(topic, m)
+                copies.append(m)
+            self.plan.append((self.node.create_publisher(type(msg), topic, fault_profile(topic)),
+                              copies))
+        self.sent, self.stop = 0, threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        k = 0
+        while not self.stop.wait(self.PERIOD_S):
+            for pub, copies in self.plan:
+                pub.publish(copies[k % 2])
+                self.sent += 1
+            k += 1
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(5)
+        self.node.destroy_node()
+
+
+def test_a_stranger_flooding_every_topic_changes_nothing(tmp_path):
+    """A whole mission beside Flood: every episode's maps are the clean run's, the episodes
+    take at most 1.5x the clean run's time, and every node counts the flood as
+    unauthenticated (nothing of another mission is accepted)."""
+    episodes = 4
+    ref = reference('plan', episodes)
+    other = str(tmp_path / 'other_mission')
+    keystore.create(other, N)
+    rec = Recorder(N)
+    mission = Mission(**mission_args('plan', episodes))
+    flood = None
+    try:
+        rec.wait_for(lambda r: r.states(0), 120, f'the first state:\n{mission.tail(20)}')
+        flood = Flood(ref, other)
+        rc = mission.wait(time.monotonic() - mission.started + 180)
+        time.sleep(1.0)   # the last /diagnostics
+        counters = rec.counters(math.inf)
+    finally:
+        if flood is not None:
+            flood.close()
+        mission.kill()
+        rec.close()
+    got = episode_refs(rec, N)
+    equal = [e for e in range(episodes) if _same(_final_maps(rec, e), _ref_maps(ref, e))]
+    flooded = sum(got[e].duration_s for e in range(1, episodes))
+    clean = sum(ref.episodes[e].duration_s for e in range(1, episodes))
+    refusing = {name: c.get('unauthenticated', 0) for name, c in counters.items()
+                if 'unauthenticated' in c}
+    ok = rc == 0 and equal == list(range(episodes)) and flooded <= 1.5 * clean
+    _fault_row('stranger_floods_every_topic', ok, rc=rc, finish_s=f'{flooded:.2f}',
+               clean_finish_s=f'{clean:.2f}',
+               reasons=f'{flood.sent if flood else 0} sent; episodes equal: {equal}; '
+                       f'refused as unauthenticated: {refusing}')
+    assert rc == 0, mission.tail(40)
+    assert equal == list(range(episodes)), f'final maps equal to the clean run only in {equal}'
+    assert flooded <= 1.5 * clean, f'episodes 1-{episodes - 1}: {flooded:.2f} s flooded, ' \
+        f'{clean:.2f} s clean'
+    for node in (ASSIMILATOR, 'drone drone_0', 'drone drone_1', 'policy drone_0',
+                 'policy drone_1'):
+        assert refusing.get(node, 0) > 0, (node, refusing)
 
 
 def test_a_required_node_failing_at_start_up_ends_the_mission_with_the_reason():

@@ -39,8 +39,8 @@ from smog_common import topics
 from smog_common.convert import map_grid, map_values
 from smog_common.grid import Grid
 
-__all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'Unproven', 'collect', 'problems', 'read_recording',
-           'result_line', 'slot_limit', 'summarize', 'summarize_episode']
+__all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'Unproven', 'collect', 'problems',
+           'read_recording', 'result_line', 'slot_limit', 'summarize', 'summarize_episode']
 
 # Why a message is left out, as summary.json counts them:
 IGNORED = {

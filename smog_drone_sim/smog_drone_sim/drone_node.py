@@ -17,6 +17,7 @@ from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import scenario_of_episode
 from smog_common.params import declare
 from smog_common.spin import run
+from smog_common.state_gate import StateGate, StateIn
 from smog_msgs.msg import DroneStatus, EpisodeStart, GlobalState, Waypoint
 
 from . import vehicle_topics
@@ -49,6 +50,7 @@ class DroneNode(Node):
         self.refusals = Refusals(self.get_logger(), ('flown', 'illegal', 'resumed'))
         self.flight = None  # (start_xy, target_xy, t0, timer) while in the air
         self.state_sub = None
+        self.gate = StateGate(self.drone_id, scenario.grid.n, scenario.grid)
         self.ahead = None   # (since, record) of the newest state ahead of the drone
         vehicle_topics.wire(self, p, self.refusals)
         self.create_timer(PATIENCE_S / 4, self.catch_up)
@@ -83,20 +85,22 @@ class DroneNode(Node):
             m = deserialize_message(raw, GlobalState)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
-        if not self.security.admits(topics.GLOBAL_STATE, m, 'global state') or \
-                not self.core.behind(m.episode, m.step):
+        if not self.security.admits(topics.GLOBAL_STATE, m, 'global state'):
             return
-        what = f'global state (episode {m.episode}, step {m.step})'
+        # The policies' judge (smog_common/state_gate.py): a state that is malformed, out of
+        # order or implausible is no record to take up.
         try:
-            ids = list(m.drone_ids)
-            if not len(ids) == len(m.positions) == len(m.budgets) == len(m.active):
-                raise ValueError(f'{len(ids)} drones, {len(m.positions)} positions, '
-                                 f'{len(m.budgets)} budgets, {len(m.active)} active flags')
-            i = ids.index(self.drone_id)
-            cell = self.core.grid.cell_of(m.positions[i].x, m.positions[i].y)
+            s = StateIn.from_msg(m, self.core.grid.n)
         except ValueError as e:
-            return self.refusals.refuse('invalid', what, str(e))
-        record = (m.episode, m.step, cell, float(m.budgets[i]), not m.active[i])
+            return self.refusals.refuse('invalid', 'global state', str(e))
+        v = self.gate.judge(s)
+        if not v.accepted:
+            return self.refusals.refuse(v.kind, 'global state', v.reason)
+        self.gate.admit(s)
+        if not self.core.behind(s.episode, s.step):
+            return
+        i = s.drone_ids.index(self.drone_id)
+        record = (s.episode, s.step, int(s.cells[i]), float(s.budgets[i]), not s.active[i])
         self.ahead = (self.ahead[0] if self.ahead else time.monotonic(), record)
 
     def catch_up(self):

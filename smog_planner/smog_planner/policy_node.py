@@ -5,7 +5,7 @@ answers each state (episode e, step t) in which its drone is active with <ns>/wa
 (e, t + 1), and sends it again every resend_s until a newer state is accepted. Every policy
 computes the team's joint action deterministically from the shared state and keeps its own
 entry, so independent nodes agree (e.g. random navigation never sends two drones to one cell).
-States and maps pass state_gate.py first, taken serialized: one too big for the grid is
+States and maps pass smog_common/state_gate.py first, taken serialized: one too big for the grid is
 refused before it is read.
 
 mode train: the drone's own C51 learner learns online (online.py) from the states, its entry
@@ -28,12 +28,13 @@ from rclpy.serialization import deserialize_message
 
 from smog_assimilator.blue import BlueParams
 from smog_common import qos, topics
-from smog_common.convert import drone_id_from_namespace, map_grid, map_values, xy
+from smog_common.convert import drone_id_from_namespace, map_grid, map_values
 from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.params import declare
 from smog_common.resend import Resender
 from smog_common.secure import Security
 from smog_common.spin import run
+from smog_common.state_gate import StateGate, StateIn
 from smog_msgs.msg import (
     EpisodeStart,
     GlobalState,
@@ -47,7 +48,6 @@ from .features import N_FEATURES, CellFeatures
 from .observation import obs_dim
 from .params import PolicyParams
 from .policies import make_policy, view_from_state, view_observations
-from .state_gate import StateGate, StateIn
 
 REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible', 'oversize')
 
@@ -144,12 +144,7 @@ class PolicyNode(Node):
         if m is None:
             return
         try:
-            cells = self.gate.max_cells_now
-            s = StateIn(int(m.episode), int(m.step), tuple(m.drone_ids), xy(m.positions),
-                        np.asarray(m.budgets, np.float64), np.asarray(m.active, bool),
-                        map_grid(m.analysis), map_grid(m.variance),
-                        map_values(m.analysis, cells), map_values(m.variance, cells),
-                        bool(m.done))
+            s = StateIn.from_msg(m, self.gate.max_cells_now)
         except ValueError as e:
             return self.refusals.refuse('invalid', 'global state',
                                         f'episode {m.episode} step {m.step}: {e}')

@@ -1,6 +1,7 @@
-"""The policy node's gate on the global states and the background map, without ROS: everything
-a state carries is checked before it changes anything, so a forged, stale or malformed state
-leaves the node as it was and the genuine state that follows is still answered.
+"""The one judge of global states (and of the background map), without ROS, for every node that
+takes them (the policy, the simulated drone before it takes up the assimilator's record):
+everything a state carries is checked before it changes anything, so a forged, stale or
+malformed state leaves the node as it was and the genuine state that follows is still taken.
 
 A state is refused when
 - its shape is wrong ('invalid'): not one id, position, budget and active flag per drone,
@@ -31,14 +32,14 @@ from functools import cached_property
 
 import numpy as np
 
-from smog_common.convert import max_message_bytes
-from smog_common.diagnostics import Verdict
-from smog_common.grid import Grid
+from .convert import map_grid, map_values, max_message_bytes, xy
+from .diagnostics import Verdict
+from .grid import Grid
 
 
 @dataclass(frozen=True)
 class StateIn:
-    """The fields of a GlobalState message the policy uses (converted by the node)."""
+    """The fields of a GlobalState message the nodes use (from_msg)."""
 
     episode: int
     step: int
@@ -51,6 +52,15 @@ class StateIn:
     x_a: np.ndarray       # (n,) ppm
     variance: np.ndarray  # (n,) ppm^2
     done: bool
+
+    @classmethod
+    def from_msg(cls, m, max_cells: int) -> StateIn:
+        """The fields of a smog_msgs/GlobalState; ValueError for maps it cannot convert."""
+        return cls(int(m.episode), int(m.step), tuple(m.drone_ids), xy(m.positions),
+                   np.asarray(m.budgets, np.float64), np.asarray(m.active, bool),
+                   map_grid(m.analysis), map_grid(m.variance),
+                   map_values(m.analysis, max_cells), map_values(m.variance, max_cells),
+                   bool(m.done))
 
     @property
     def key(self) -> tuple[int, int]:
@@ -78,15 +88,16 @@ def _grid_text(g: Grid) -> str:
 
 
 class StateGate:
-    """One policy node's judge of states (`judge`, then `admit` the accepted ones) and of the
+    """One node's judge of states (`judge`, then `admit` the accepted ones) and of the
     background map (`judge_background`, `admit_background`), and the bookkeeping they keep:
     the grid, the current episode, its latest state and the cells sensed at each step."""
 
-    def __init__(self, drone_id: str, max_cells: int = 1_000_000):
+    def __init__(self, drone_id: str, max_cells: int = 1_000_000, grid: Grid | None = None):
+        """grid: the mission's, where the node knows it (else the first state's or map's)."""
         if isinstance(max_cells, bool) or int(max_cells) != max_cells or max_cells < 1:
             raise ValueError(f'max_cells must be an integer >= 1, got {max_cells!r}')
         self.drone_id, self.max_cells = drone_id, int(max_cells)
-        self.grid: Grid | None = None
+        self.grid: Grid | None = grid
         self.background: np.ndarray | None = None
         self.last: StateIn | None = None             # the latest accepted state
         self.observed: dict[int, np.ndarray] = {}   # step -> cells sensed then, this episode
