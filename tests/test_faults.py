@@ -24,9 +24,9 @@ from faults import (
     Recorder,
     Rows,
     clean_run,
-    episode_refs,
     episodes_needed,
     mission_args,
+    mission_keys,
     run_cases,
     runs,
     write_table,
@@ -36,7 +36,7 @@ from mission_harness import Mission
 
 from smog_bringup.runner import MissionRunner
 from smog_common import keystore
-from smog_common.auth import Signer
+from smog_common.auth import Signer, Verifier
 from smog_common.convert import map_values
 from smog_msgs.msg import Auth, DroneStatus
 
@@ -122,8 +122,18 @@ def _assimilator_pid(mission):
 
 
 def _final_maps(rec, episode):
-    s = next((s for s in rec.states(episode) if s.done), None)
+    """The final maps of an episode, from a Recorder or a list of (time, GlobalState)."""
+    states = rec.states(episode) if isinstance(rec, Recorder) else \
+        [s for _, s in rec if s.episode == episode]
+    s = next((s for s in states if s.done), None)
     return None if s is None else (map_values(s.analysis), map_values(s.variance))
+
+
+def _duration(timed, episode):
+    """From an episode's first state to its done one, s, of (time, GlobalState) pairs."""
+    times = [t for t, s in timed if s.episode == episode]
+    done = [t for t, s in timed if s.episode == episode and s.done]
+    return done[0] - times[0] if done else math.inf
 
 
 def _ref_maps(ref, episode):
@@ -307,6 +317,7 @@ class Flood:
 
     def __init__(self, ref, other_keys: str):
         import rclpy
+        from rclpy.serialization import serialize_message
         if not rclpy.ok():
             rclpy.init()
         self.node = rclpy.create_node('flood')
@@ -332,7 +343,7 @@ class Flood:
                 if sign:
                     who = next(i for i, s in trust.topics.items() if topic in s)
                     signers[who].sign(topic, m)
-                copies.append(m)
+                copies.append(serialize_message(m))   # sent as bytes: the flood's own CPU
             self.plan.append((self.node.create_publisher(type(msg), topic, fault_profile(topic)),
                               copies))
         self.sent, self.stop = 0, threading.Event()
@@ -375,9 +386,12 @@ def test_a_stranger_flooding_every_topic_changes_nothing(tmp_path):
             flood.close()
         mission.kill()
         rec.close()
-    got = episode_refs(rec, N)
-    equal = [e for e in range(episodes) if _same(_final_maps(rec, e), _ref_maps(ref, e))]
-    flooded = sum(got[e].duration_s for e in range(1, episodes))
+    # The observer here takes the flood's copies too: only what the mission signed counts.
+    check = Verifier(keystore.load_trust(mission_keys()))
+    genuine = [(t, s) for t, s in rec.timed('/smog/global_state')
+               if check.judge('/smog/global_state', s).accepted]
+    equal = [e for e in range(episodes) if _same(_final_maps(genuine, e), _ref_maps(ref, e))]
+    flooded = sum(_duration(genuine, e) for e in range(1, episodes))
     clean = sum(ref.episodes[e].duration_s for e in range(1, episodes))
     refusing = {name: c.get('unauthenticated', 0) for name, c in counters.items()
                 if 'unauthenticated' in c}

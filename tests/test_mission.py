@@ -222,8 +222,8 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
         bad[2][1].step = awaited
         for topic, msg in bad:
             pubs[topic].publish(msg)
-        # Gone once sent, as `ros2 topic pub --once`: while a stranger publishes on a topic its
-        # listeners refuse everything there (smog_common/speakers.py), and the senders re-send.
+        # Gone once sent, as `ros2 topic pub --once`. Unsigned, each is refused as
+        # unauthenticated by its listeners (docs/security.md), the genuine ones beside it not.
         time.sleep(1.0)
         for topic in list(pubs):
             node.destroy_publisher(pubs.pop(topic))

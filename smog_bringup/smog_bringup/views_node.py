@@ -1,6 +1,6 @@
 """views: the mission in standard messages for RViz and Foxglove (thin node over views.py).
 
-Subscribes, with its publishers' QoS (smog_common.qos): /smog/episode_start, /smog/global_state,
+Subscribes, with its publishers' QoS (smog_common.qos; latched topics with a backlog): /smog/episode_start, /smog/global_state,
 /smog/analysis, /smog/variance, /smog/background, /drone_<i>/waypoint, /drone_<i>/observation.
 Publishes (conventions, scale and marker namespaces: views.py):
   /smog/view/analysis_grid, /smog/view/variance_grid, /smog/view/background_grid
@@ -81,9 +81,9 @@ class ViewsNode(Node):
         self.markers = View(self, MarkerArray, MARKERS_TOPIC, MARKERS_QOS, self._markers)
         for name, topic in MAPS.items():
             self.create_subscription(PollutionMap, *guard.guard(
-                topic, f'{name} map', lambda m, name=name: self.on_map(name, m)), qos.LATEST)
+                topic, f'{name} map', lambda m, name=name: self.on_map(name, m)), qos.LATEST_IN)
         self.create_subscription(EpisodeStart, *guard.guard(
-            topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST)
+            topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST_IN)
         self.state_sub = None
         for d in self.ids:
             self.create_subscription(Waypoint, *guard.guard(
@@ -118,7 +118,7 @@ class ViewsNode(Node):
         # mission waits for. Its latest state (transient_local) still comes.
         if self.state_sub is None:
             self.state_sub = self.create_subscription(GlobalState, *self.security.guard(
-                topics.GLOBAL_STATE, 'global state', self.on_state), qos.LATEST)
+                topics.GLOBAL_STATE, 'global state', self.on_state), qos.LATEST_IN)
 
     def on_state(self, msg: GlobalState):
         try:

@@ -16,6 +16,12 @@ LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 EVENTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A subscription to a latched topic: the publisher keeps only the newest, but the reader keeps
+# a backlog, so that a flood of messages it will refuse (a forger's) cannot push the genuine
+# one out of its queue before it is read. (Depth is not part of QoS matching.)
+LATEST_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)

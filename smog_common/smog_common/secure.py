@@ -32,7 +32,7 @@ class Security:
         self.refusals.counts.update({k: 0 for k in REFUSED if k not in self.refusals.counts})
         self.identity = node.get_fully_qualified_name()
         self.signer = self.verifier = None
-        self._said: set = set()   # (topic, signer, reason) already logged
+        self._said: set = set()   # the sources (topic, signer, kind, reason) already logged
         if not security:
             node.get_logger().warning(
                 'security is off: this node signs nothing and takes any message, so any node '

@@ -19,6 +19,6 @@ def wire(node, params, refusals):
     node.status_pub = security.publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
     node.diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
     node.create_subscription(EpisodeStart, *security.guard(
-        topics.EPISODE_START, 'episode start', node.on_start), qos.LATEST)
+        topics.EPISODE_START, 'episode start', node.on_start), qos.LATEST_IN)
     node.create_subscription(Waypoint, *security.guard(
         topics.WAYPOINT, 'waypoint', node.on_waypoint), qos.EVENTS)

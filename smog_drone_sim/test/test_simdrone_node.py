@@ -28,10 +28,15 @@ def _exe(name):
     ('drone', 'seed:=abc', "parameter 'seed'"),
     ('mavlink_bridge', 'connection:=bogus:url', "unknown scheme 'bogus'"),
     ('mavlink_bridge', 'sensor:=nope', "no sensor source 'nope'"),
+    ('drone', "keystore:=''", 'security is on and no keystore is given (parameter keystore, '
+     'or $SMOG_KEYSTORE): make one with python -m smog_common.keystore create'),
+    ('drone', 'keystore:=/no/such/keys', "keystore '/no/such/keys' is not usable for "
+     '/drone_0/drone: keystore \'/no/such/keys\' does not exist'),
 ])
 def test_a_bad_parameter_is_one_fatal_line_and_exit_1(exe, param, reason):
+    env = {k: v for k, v in os.environ.items() if k != 'SMOG_KEYSTORE'}
     r = subprocess.run([_exe(exe), '--ros-args', '-r', '__ns:=/drone_0', '-p', param],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=60, env=env)
     lines = (r.stdout + r.stderr).strip().splitlines()
     assert r.returncode == 1, lines
     assert len(lines) == 1 and lines[0].startswith('[FATAL] [') and reason in lines[0], lines

@@ -84,7 +84,7 @@ class PolicyNode(Node):
         self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS,
                                  raw=True)
         self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background,
-                                 qos.LATEST, raw=True)
+                                 qos.LATEST_IN, raw=True)
         if self.training:
             # torch, its optimisers (torch._dynamo, on first use) and TensorBoard take seconds
             # to load: now, while the fleet gathers, not in the first slot.
@@ -97,7 +97,7 @@ class PolicyNode(Node):
             self.create_subscription(RewardSplit, *self.security.guard(
                 topics.REWARDS, 'reward split', self.on_rewards), qos.EVENTS)
             self.create_subscription(EpisodeStart, *self.security.guard(
-                topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST)
+                topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST_IN)
             self.status_pub = self.create_publisher(LearnerStatus, topics.LEARNER, qos.STATUS)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
 
