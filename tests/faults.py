@@ -52,10 +52,10 @@ from typing import Optional
 
 import numpy as np
 import rclpy
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
 from mission_harness import WATCH, Mission, Observer, mission_topics
+from nacl.signing import SigningKey
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -586,7 +586,7 @@ class Forger:
         under_name = mode in ('impostor', 'insider')
         node = self.node(name, ns) if under_name else self.node('forger', '/')
         if mode == 'impostor':
-            self.signer = Signer(identity, self.trust.mission, Ed25519PrivateKey.generate())
+            self.signer = Signer(identity, self.trust.mission, SigningKey.generate())
         elif mode in ('other_key', 'insider'):
             who = identity if mode == 'insider' else other_identity(topic)
             self.signer = Signer(who, self.trust.mission,

@@ -4,10 +4,12 @@ in-process env on the same episodes, measured in one run.
     python smog_bringup/benchmarks/bench_ros.py [--episodes 5] [--n-drones 3 8] [--quick]
 
 The ROS side is the real mission (launch runner, one process per node, drones as fast as
-possible, random navigation), flown with security off and on (every message signed and
-verified: docs/security.md); slots/s counts global states from the first to the last
-received by an observer node. The in-process side plays the same start cells and policy.
-Then the cost of signing and verifying each protocol message, and of one slot.
+possible, random navigation), flown with security off and on in turn (every message signed
+and verified: docs/security.md); slots/s counts the slots' global states from the first
+slot's to the last, as an observer node receives them (the start-up and the wait for the
+fleet before the first slot are in "incl. start-up"). The in-process side plays the same
+start cells and policy. Then the cost of signing and verifying each protocol message, and of
+one slot.
 """
 import argparse
 import os
@@ -23,7 +25,7 @@ from smog_planner.policies import RandomNavigation, run_episode
 
 
 def ros_run(n_drones, episodes, seed, security=True):
-    states, starts = [], []
+    states, starts = [], {}
     rclpy.init()
     wall = fly_or_exit(
         {'n_drones': n_drones, 'mode': 'random', 'episodes': episodes, 'seed': seed,
@@ -31,11 +33,16 @@ def ros_run(n_drones, episodes, seed, security=True):
         what='bench-ros', observe=[
             (GlobalState, '/smog/global_state',
              lambda m: states.append((time.perf_counter(), m.episode, m.step))),
-            (EpisodeStart, '/smog/episode_start', lambda m: starts.append(list(m.start_cells)))])
+            (EpisodeStart, '/smog/episode_start',
+             lambda m: starts.setdefault(m.episode, list(m.start_cells)))])
     rclpy.try_shutdown()
-    slots = sum(1 for _, _, step in states if step >= 1)
-    elapsed = states[-1][0] - states[0][0]
-    return slots, elapsed, wall, starts
+    # Each slot once (the assimilator says again where it stands while a slot waits), timed
+    # from the first slot's state: the first waits for the whole fleet to hear episode 0.
+    first = {}
+    for when, episode, step in states:
+        first.setdefault((episode, step), when)
+    slots = sorted(when for (_, step), when in first.items() if step >= 1)
+    return len(slots), slots[-1] - slots[0], wall, [starts[e] for e in sorted(starts)]
 
 
 def env_run(n_drones, seed, starts):
@@ -107,9 +114,10 @@ def main(argv=None):
     ap.add_argument('--episodes', type=int, default=5)
     ap.add_argument('--n-drones', type=int, nargs='+', default=[3, 8])
     ap.add_argument('--seed', type=int, default=0)
-    ap.add_argument('--quick', action='store_true', help='one episode, 3 drones (CI)')
+    ap.add_argument('--repeats', type=int, default=3, help='runs of each (off, on) pair')
+    ap.add_argument('--quick', action='store_true', help='one episode, 3 drones, once (CI)')
     a = ap.parse_args(argv)
-    episodes = 1 if a.quick else a.episodes
+    episodes, repeats = (1, 1) if a.quick else (a.episodes, a.repeats)
     fleets = [3] if a.quick else a.n_drones
     isolate_ros_graph(os.environ)   # the observer here and the mission's nodes: one graph
     print(f'bench-ros{" (quick)" if a.quick else ""}: {episodes} episode(s), random '
@@ -117,23 +125,26 @@ def main(argv=None):
     print(f'{"":34}{"slots":>8}{"seconds":>10}{"slots/s":>10}')
     mismatch, rates = [], {}
     for n in fleets:
-        for security in (False, True):
-            slots, elapsed, wall, starts = ros_run(n, episodes, a.seed, security)
-            env_steps, env_s = env_run(n, a.seed, starts)
-            rates[(n, security)] = ros_rate = slots / elapsed
-            what = f'{n} drones, security {"on" if security else "off"}'
-            print(f'{"ROS 2 mission, " + what:34}{slots:8d}{elapsed:10.2f}{ros_rate:10.1f}')
-            print(f'{"  incl. start-up":34}{slots:8d}{wall:10.2f}{slots / wall:10.1f}')
-            if env_steps != slots:  # same starts, same policy, same science: same episodes
-                mismatch.append(f'{what}: {env_steps} env steps but {slots} ROS slots')
+        for _ in range(repeats):   # off and on in turn: the machine's drift hits both
+            for security in (False, True):
+                slots, elapsed, wall, starts = ros_run(n, episodes, a.seed, security)
+                env_steps, env_s = env_run(n, a.seed, starts)
+                ros_rate = (slots - 1) / elapsed
+                rates.setdefault((n, security), []).append(ros_rate)
+                what = f'{n} drones, security {"on" if security else "off"}'
+                print(f'{"ROS 2 mission, " + what:34}{slots:8d}{elapsed:10.2f}{ros_rate:10.1f}')
+                print(f'{"  incl. start-up":34}{slots:8d}{wall:10.2f}{slots / wall:10.1f}')
+                if env_steps != slots:  # same starts, same policy, same science
+                    mismatch.append(f'{what}: {env_steps} env steps but {slots} ROS slots')
         env_rate = env_steps / env_s
         print(f'{"in-process SmogParallelEnv":34}{env_steps:8d}{env_s:10.3f}{env_rate:10.1f}')
-        off, on = rates[(n, False)], rates[(n, True)]
-        print(f'{n} drones: in-process / ROS (secured): {env_rate / on:.1f}x; target >= 50 '
-              f'slots/s over ROS: {"met" if on >= 50 else "MISSED"}; security costs '
-              f'{100 * (1 - on / off):+.1f} % of the slots/s (goal <= 10 %: '
-              f'{"met" if on >= 0.9 * off else "MISSED"})')
-    print('\nsigning and verifying (Ed25519, cryptography; default 10 x 10 grid)')
+        off, on = (float(np.median(rates[(n, s)])) for s in (False, True))
+        print(f'{n} drones, median of {repeats}: {off:.1f} slots/s security off, {on:.1f} on: '
+              f'security costs {100 * (1 - on / off):+.1f} % (goal <= 10 %: '
+              f'{"met" if on >= 0.9 * off else "MISSED"}); in-process / ROS (secured) '
+              f'{env_rate / on:.1f}x; target >= 50 slots/s over ROS: '
+              f'{"met" if on >= 50 else "MISSED"}')
+    print('\nsigning and verifying (Ed25519, libsodium by PyNaCl; default 10 x 10 grid)')
     print(f'{"message":16}{"sign us":>10}{"verify us":>11}')
     for n in fleets:
         rows, sign, verify = crypto_costs(n, 50 if a.quick else 500)

@@ -329,6 +329,8 @@ def _check_state(m, topic, grid) -> Optional[str]:
     k = len(m.drone_ids)
     if not len(m.positions) == len(m.budgets) == len(m.active) == k:
         return 'drone_ids, positions, budgets and active differ in length'
+    if len(getattr(m, 'lost', ())) not in (0, k):   # none in a recording made before it
+        return 'lost differs in length from drone_ids'
     if not all(_on_map(p, grid) for p in m.positions):
         return 'a position off the map'
     if not (_finite(*m.budgets) and min(m.budgets, default=0) >= 0):
@@ -428,7 +430,10 @@ def _flights(ep: Episode, grid: Grid, steps: list) -> dict:
         distance[d] = _path_length(xy)
         used[d] = float(budgets[i] - final.budgets[i])
         cells[d], moves[d] = sensed, max(len(sensed) - 1, 0)
-        if not final.active[i] and not _landed(ep, grid, d, i, steps):
+        # The state says who is lost; a recording made before it did: the landings tell.
+        said = getattr(final, 'lost', ())
+        if (said[i] if len(said) else
+                not final.active[i] and not _landed(ep, grid, d, i, steps)):
             lost.append(d)
     return {'distance_flown_m': distance, 'budget_used_m': used, 'lost': lost,
             'start_cells': None if start_cells is None else [int(c) for c in start_cells],

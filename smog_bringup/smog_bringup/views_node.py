@@ -1,7 +1,8 @@
 """views: the mission in standard messages for RViz and Foxglove (thin node over views.py).
 
-Subscribes, with its publishers' QoS (smog_common.qos; latched topics with a backlog): /smog/episode_start, /smog/global_state,
-/smog/analysis, /smog/variance, /smog/background, /drone_<i>/waypoint, /drone_<i>/observation.
+Subscribes, with its publishers' QoS (smog_common.qos; latched topics with a backlog):
+/smog/episode_start, /smog/global_state, /smog/analysis, /smog/variance, /smog/background,
+/drone_<i>/waypoint, /drone_<i>/observation.
 Publishes (conventions, scale and marker namespaces: views.py):
   /smog/view/analysis_grid, /smog/view/variance_grid, /smog/view/background_grid
       nav_msgs/OccupancyGrid; reliable, transient_local, depth 1 (what RViz's Map display and

@@ -231,6 +231,13 @@ CASES = {
     'no landing observation: both lost': (
         _drop(lambda t, m: t.endswith('observation') and m.landed), {},
         {'lost': ['drone_0', 'drone_1']}),
+    'the final state says who is lost: it is believed over the landings': (
+        lambda ms: [(t, _with(copy.deepcopy(m), lost=[False, True])
+                     if t == '/smog/global_state' and m.step == 2 else m) for t, m in ms], {},
+        {'lost': ['drone_1']}),
+    'a message that proves no sender (keystore check) is left out, the rest stands': (
+        lambda ms: ms[:3] + [('/smog/global_state', report.Unproven('unsigned'))] + ms[3:],
+        {'unauthenticated': 1}, {}),
     'no background: no MAE(x_b)': (
         _drop(lambda t, m: t == '/smog/background'), {},
         {'mae_background_ppm': None, 'mae_reduction': None}),

@@ -1,11 +1,13 @@
 """Signed protocol messages: who sent a message, proven, on any middleware.
 
 Every protocol message carries an `auth` field (smog_msgs/Auth): signer, mission, sequence
-number and an Ed25519 signature. The signature covers `canonical(topic, msg)`: the topic, the
-message type and every field but the signature itself, in declaration order, each in a fixed
-little-endian form. Not the CDR bytes: CDR leaves its alignment padding unset (equal messages
-serialize differently), so a receiver could not re-create what was signed; the canonical form
-is the same on every middleware and for a recording read back offline.
+number and an Ed25519 signature (libsodium's, by PyNaCl). The signature covers
+`canonical(topic, msg)`: the topic, the message type, every field but `auth` in declaration
+order (nested messages in place), then auth's signer, mission and sequence number; strings
+and sequences with their lengths, numbers little-endian. Not the CDR bytes: CDR leaves its
+alignment padding unset (equal messages serialize differently), so a receiver could not
+re-create what was signed; the canonical form is the same on every middleware and for a
+recording read back offline.
 
 A receiver (`Verifier.judge`) refuses, before any other check, a message that is unsigned,
 of another mission, from an identity the trust file does not know or does not allow on the
@@ -15,23 +17,25 @@ forger's are taken as if it were not there.
 """
 from __future__ import annotations
 
+import importlib
+import operator
 import struct
 import time
 
 import numpy as np
-from cryptography.exceptions import InvalidSignature
+from nacl.exceptions import BadSignatureError
 from rosidl_parser import definition as d
 
 from .diagnostics import Verdict
 from .keystore import Trust
 
 # (struct code, numpy dtype) of the basic types the messages use.
-_BASIC = {'float': ('<f', '<f4'), 'double': ('<d', '<f8'), 'boolean': ('<?', '?'),
-          'octet': ('<B', 'u1'), 'uint8': ('<B', 'u1'), 'int8': ('<b', 'i1'),
-          'uint16': ('<H', '<u2'), 'int16': ('<h', '<i2'), 'uint32': ('<I', '<u4'),
-          'int32': ('<i', '<i4'), 'uint64': ('<Q', '<u8'), 'int64': ('<q', '<i8')}
+_BASIC = {'float': ('f', '<f4'), 'double': ('d', '<f8'), 'boolean': ('?', '?'),
+          'octet': ('c', 'u1'), 'uint8': ('B', 'u1'), 'int8': ('b', 'i1'),
+          'uint16': ('H', '<u2'), 'int16': ('h', '<i2'), 'uint32': ('I', '<u4'),
+          'int32': ('i', '<i4'), 'uint64': ('Q', '<u8'), 'int64': ('q', '<i8')}
 _COUNT = struct.Struct('<I')
-_FIELDS: dict = {}   # message class -> its (field name, encoder) list
+_PLANS: dict = {}   # (message class, field left out) -> its encoder
 
 
 def _text(out: bytearray, s: str) -> None:
@@ -40,16 +44,8 @@ def _text(out: bytearray, s: str) -> None:
     out += b
 
 
-def _basic(name: str):
-    code, _ = _BASIC[name]
-    pack = struct.Struct(code).pack
-    if name == 'octet':
-        return lambda out, v: out.extend(bytes(v))
-    return lambda out, v: out.extend(pack(v))
-
-
 def _array(name: str):
-    _, dtype = _BASIC[name]
+    dtype = _BASIC[name][1]
 
     def encode(out, v):
         a = np.frombuffer(bytes(v), 'u1') if isinstance(v, (bytes, bytearray)) else \
@@ -59,38 +55,65 @@ def _array(name: str):
     return encode
 
 
-def _encoder(t):
-    if isinstance(t, d.BasicType):
-        return _basic(t.typename)
-    if isinstance(t, (d.AbstractString, d.AbstractWString)):
-        return _text
-    if isinstance(t, d.NamespacedType):
-        return _message
-    if isinstance(t, d.AbstractNestedType):
-        inner = t.value_type
-        if isinstance(inner, d.BasicType):
-            return _array(inner.typename)
-        one = _encoder(inner)
+def _sequence(t):
+    """encode(out, value) of a sequence (or array) field of rosidl type t."""
+    inner = t.value_type
+    if isinstance(inner, d.BasicType):
+        return _array(inner.typename)
+    one = _text if isinstance(inner, (d.AbstractString, d.AbstractWString)) else \
+        (lambda out, m: plan(type(m))(out, m))
 
-        def encode(out, v):
-            out += _COUNT.pack(len(v))
-            for item in v:
-                one(out, item)
-        return encode
-    raise TypeError(f'no canonical encoding for {t!r}')
+    def encode(out, v):
+        out += _COUNT.pack(len(v))
+        for item in v:
+            one(out, item)
+    return encode
 
 
-def _fields(cls):
-    if cls not in _FIELDS:
-        names = list(cls.get_fields_and_field_types())
-        _FIELDS[cls] = [(n, _encoder(t)) for n, t in zip(names, cls.SLOT_TYPES)]
-    return _FIELDS[cls]
+def _steps(cls, skip: str, prefix: str, steps: list, run: list) -> None:
+    """Append to `steps` the encoders of cls's fields (but `skip`), nested messages flattened
+    into dotted paths from the top message; run: the (struct codes, paths) not yet packed."""
+    for name, t in zip(cls.get_fields_and_field_types(), cls.SLOT_TYPES):
+        if name == skip:
+            continue
+        # The slot itself, not its property: the value as the message holds it.
+        path = prefix + (f'_{name}' if f'_{name}' in cls.__slots__ else name)
+        if isinstance(t, d.BasicType):
+            run.append((_BASIC[t.typename][0], path))
+            continue
+        if isinstance(t, d.NamespacedType):
+            module = importlib.import_module('.'.join(t.namespaces))
+            _steps(getattr(module, t.name), '', path + '.', steps, run)
+            continue
+        _flush(steps, run)
+        encode = _text if isinstance(t, (d.AbstractString, d.AbstractWString)) else _sequence(t)
+        steps.append(lambda out, m, enc=encode, get=operator.attrgetter(path): enc(out, get(m)))
 
 
-def _message(out: bytearray, msg, skip: str = '') -> None:
-    for name, encode in _fields(type(msg)):
-        if name != skip:
-            encode(out, getattr(msg, name))
+def _flush(steps: list, run: list) -> None:
+    if run:
+        pack = struct.Struct('<' + ''.join(c for c, _ in run)).pack
+        get = operator.attrgetter(*(p for _, p in run))
+        steps.append((lambda out, m: out.extend(pack(get(m)))) if len(run) == 1 else
+                     (lambda out, m: out.extend(pack(*get(m)))))
+        run.clear()
+
+
+def plan(cls, skip: str = ''):
+    """encode(out, msg) of a message class: every field but `skip`, in declaration order,
+    nested messages in place, each run of basic scalars one little-endian struct. Made once
+    per class: it runs for every message signed or checked."""
+    key = (cls, skip)
+    if key not in _PLANS:
+        steps, run = [], []
+        _steps(cls, skip, '', steps, run)
+        _flush(steps, run)
+
+        def encode(out, m):
+            for step in steps:
+                step(out, m)
+        _PLANS[key] = encode
+    return _PLANS[key]
 
 
 def _type_name(msg) -> str:
@@ -99,15 +122,13 @@ def _type_name(msg) -> str:
 
 
 def canonical(topic: str, msg) -> bytes:
-    """What a signature covers: topic, type and every field of `msg` but auth.signature."""
+    """What a signature covers: topic, type, every field of `msg` but auth, then auth but its
+    signature."""
     out = bytearray()
     _text(out, topic)
     _text(out, _type_name(msg))
-    for name, encode in _fields(type(msg)):
-        if name == 'auth':
-            _message(out, msg.auth, skip='signature')
-        else:
-            encode(out, getattr(msg, name))
+    plan(type(msg), skip='auth')(out, msg)
+    plan(type(msg.auth), skip='signature')(out, msg.auth)
     return bytes(out)
 
 
@@ -115,6 +136,7 @@ class Signer:
     """Signs messages as one identity of one mission."""
 
     def __init__(self, identity: str, mission: str, key):
+        """key: the identity's nacl SigningKey (keystore.load_private_key)."""
         self.identity, self.mission, self.key = identity, mission, key
         self.seq = 0
         self.signed = 0   # messages signed, for /diagnostics
@@ -125,7 +147,7 @@ class Signer:
         self.seq = max(self.seq + 1, time.time_ns())
         a = msg.auth
         a.signer, a.mission, a.seq, a.signature = self.identity, self.mission, self.seq, b''
-        a.signature = self.key.sign(canonical(topic, msg))
+        a.signature = self.key.sign(canonical(topic, msg)).signature
         self.signed += 1
         return msg
 
@@ -151,8 +173,8 @@ class Verifier:
             return Verdict('unauthenticated', f'{a.signer} may not publish on {topic} '
                            f'(only {trust.speakers(topic)} may)')
         try:
-            trust.keys[a.signer].verify(bytes(a.signature), canonical(topic, msg))
-        except InvalidSignature:
+            trust.keys[a.signer].verify(canonical(topic, msg), bytes(a.signature))
+        except (BadSignatureError, ValueError):   # ValueError: not 64 bytes
             return Verdict('unauthenticated', f'the signature of {a.signer} does not verify '
                            '(altered, or signed with another key)')
         key = (a.signer, topic)

@@ -14,7 +14,9 @@ An identity is a node's fully qualified name (`/assimilator`, `/drone_0/drone`,
 `/drone_0/policy`); listeners (`/views`, `/recorder`) have keys and no topics. A node needs
 its own key and the trust file; an offline verifier of recordings needs the trust file only.
 One keystore is one mission: its id is in every signature, so nothing of another mission's
-traffic is accepted.
+traffic is accepted. Key files are written and read by `cryptography` (PKCS#8, as OpenSSL
+reads them); signing and verifying are libsodium's (PyNaCl), about 2.4x faster at verifying
+here than OpenSSL's, which every message of the protocol pays.
 """
 from __future__ import annotations
 
@@ -28,7 +30,8 @@ import uuid
 from dataclasses import dataclass
 
 from cryptography.hazmat.primitives import serialization
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from nacl.signing import SigningKey, VerifyKey
 
 from . import topics
 from .atomic import write_atomic
@@ -108,7 +111,7 @@ class Trust:
     """The trust file: the mission id, every identity's public key and topics."""
 
     mission: str
-    keys: dict      # identity -> Ed25519PublicKey
+    keys: dict      # identity -> its public key (nacl VerifyKey)
     topics: dict    # identity -> frozenset of the topics it may publish on
     path: str = ''
 
@@ -136,8 +139,7 @@ def load_trust(root: str) -> Trust:
     keys, speaks = {}, {}
     try:
         for identity, entry in data['identities'].items():
-            raw = base64.b64decode(entry['public_key'], validate=True)
-            keys[identity] = Ed25519PublicKey.from_public_bytes(raw)
+            keys[identity] = VerifyKey(base64.b64decode(entry['public_key'], validate=True))
             speaks[identity] = frozenset(entry['topics'])
         mission = str(data['mission'])
     except (KeyError, TypeError, AttributeError, ValueError) as e:
@@ -147,7 +149,7 @@ def load_trust(root: str) -> Trust:
     return Trust(mission, keys, speaks, path)
 
 
-def load_private_key(root: str, identity: str, trust: Trust) -> Ed25519PrivateKey:
+def load_private_key(root: str, identity: str, trust: Trust) -> SigningKey:
     """The identity's private key, refused when missing, readable by others, or not the key
     the trust file names."""
     path = key_file(root, identity)
@@ -168,11 +170,12 @@ def load_private_key(root: str, identity: str, trust: Trust) -> Ed25519PrivateKe
         raise KeystoreError(f'{path} is no readable private key: {e}') from None
     if not isinstance(key, Ed25519PrivateKey):
         raise KeystoreError(f'{path} is not an Ed25519 key')
-    raw = serialization.PublicFormat.Raw
-    if key.public_key().public_bytes(serialization.Encoding.Raw, raw) != \
-            trust.keys[identity].public_bytes(serialization.Encoding.Raw, raw):
+    signing = SigningKey(key.private_bytes(serialization.Encoding.Raw,
+                                           serialization.PrivateFormat.Raw,
+                                           serialization.NoEncryption()))
+    if signing.verify_key != trust.keys[identity]:
         raise KeystoreError(f'{path} is not the key {trust.path} names for {identity}')
-    return key
+    return signing
 
 
 def main(argv=None) -> int:

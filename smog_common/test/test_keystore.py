@@ -33,8 +33,7 @@ def test_two_keystores_have_different_missions_and_keys(tmp_path):
     ks.create(b, 1)
     ta, tb = ks.load_trust(a), ks.load_trust(b)
     assert ta.mission != tb.mission
-    raw = ta.keys['/assimilator'].public_bytes_raw()
-    assert raw != tb.keys['/assimilator'].public_bytes_raw()
+    assert bytes(ta.keys['/assimilator']) != bytes(tb.keys['/assimilator'])
 
 
 def test_create_refuses_a_folder_that_is_not_empty_and_no_drones(tmp_path):

@@ -85,7 +85,9 @@ class DroneNode(Node):
             m = deserialize_message(raw, GlobalState)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
-        if not self.security.admits(topics.GLOBAL_STATE, m, 'global state'):
+        # Only a state ahead of the drone is any use to it: the rest is not even checked.
+        if not self.core.behind(m.episode, m.step) or \
+                not self.security.admits(topics.GLOBAL_STATE, m, 'global state'):
             return
         # The policies' judge (smog_common/state_gate.py): a state that is malformed, out of
         # order or implausible is no record to take up.
@@ -97,8 +99,6 @@ class DroneNode(Node):
         if not v.accepted:
             return self.refusals.refuse(v.kind, 'global state', v.reason)
         self.gate.admit(s)
-        if not self.core.behind(s.episode, s.step):
-            return
         i = s.drone_ids.index(self.drone_id)
         record = (s.episode, s.step, int(s.cells[i]), float(s.budgets[i]), not s.active[i])
         self.ahead = (self.ahead[0] if self.ahead else time.monotonic(), record)
