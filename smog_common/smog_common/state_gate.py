@@ -118,7 +118,16 @@ class StateGate:
     # ------------------------------------------------------------------------ states
     def judge(self, s: StateIn) -> Verdict:
         """Whether s may be answered; changes nothing."""
-        v = self._shape(s) or self._values(s) or self._order(s) or self._plausible(s)
+        return self._verdict(s, self._shape(s) or self._values(s) or self._order(s)
+                             or self._plausible(s))
+
+    def judge_form(self, s: StateIn) -> Verdict:
+        """Whether s is well formed (its shape and values), whatever states came before it:
+        for a node that takes only some states (the drone, those ahead of it)."""
+        return self._verdict(s, self._shape(s) or self._values(s))
+
+    @staticmethod
+    def _verdict(s: StateIn, v: Verdict | None) -> Verdict:
         return _OK if v is None else Verdict(v.kind, f'episode {s.episode} step {s.step}: '
                                                      f'{v.reason}')
 

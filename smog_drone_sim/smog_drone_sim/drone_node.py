@@ -89,16 +89,15 @@ class DroneNode(Node):
         if not self.core.behind(m.episode, m.step) or \
                 not self.security.admits(topics.GLOBAL_STATE, m, 'global state'):
             return
-        # The policies' judge (smog_common/state_gate.py): a state that is malformed, out of
-        # order or implausible is no record to take up.
+        # The policies' judge (smog_common/state_gate.py): a malformed state (done while
+        # drones fly, a budget below 0, off the grid...) is no record to take up.
         try:
             s = StateIn.from_msg(m, self.core.grid.n)
         except ValueError as e:
             return self.refusals.refuse('invalid', 'global state', str(e))
-        v = self.gate.judge(s)
+        v = self.gate.judge_form(s)
         if not v.accepted:
             return self.refusals.refuse(v.kind, 'global state', v.reason)
-        self.gate.admit(s)
         i = s.drone_ids.index(self.drone_id)
         record = (s.episode, s.step, int(s.cells[i]), float(s.budgets[i]), not s.active[i])
         self.ahead = (self.ahead[0] if self.ahead else time.monotonic(), record)

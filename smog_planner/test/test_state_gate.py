@@ -217,3 +217,16 @@ def test_size_limits_follow_the_known_grid():
 def test_max_cells_must_be_a_positive_integer(bad):
     with pytest.raises(ValueError, match='max_cells'):
         StateGate('drone_0', bad)
+
+
+def test_the_form_alone_is_judged_whatever_came_before():
+    """judge_form (the drone's): shape and values only, so a state far ahead of the last one
+    taken passes, and a malformed one does not."""
+    gate = StateGate('drone_0')
+    gate.admit(S0)
+    ahead = dataclasses.replace(S2, step=7)
+    assert gate.judge(ahead).kind == 'future' and gate.judge_form(ahead).accepted
+    done_flying = dataclasses.replace(S2, done=True)
+    assert gate.judge_form(done_flying).kind == 'invalid'
+    assert gate.judge_form(_with('budgets', 0, -1.0)).kind == 'invalid'
+    assert gate.key == S0.key   # nothing judged changes the gate
