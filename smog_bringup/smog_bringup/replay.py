@@ -177,10 +177,12 @@ def write_report(recording_path: str, out: str,
                                mission['episodes'] if mission else None,
                                report.slot_limit(params, scenario.grid))
     mission = dict(mission or _inferred(recording, params), scenario=scenario.name)
-    if recording.notes:
-        warn(f'left out {sum(recording.ignored.values())} recorded message(s) '
-             f'({", ".join(f"{k} {n}" for k, n in sorted(recording.ignored.items()))}):\n  '
-             + '\n  '.join(recording.notes[:10]))
+    # Duplicates are the protocol's own re-sends (at-least-once): counted, not warned about.
+    odd = {k: n for k, n in sorted(recording.ignored.items()) if n and k != 'duplicate'}
+    if odd:
+        notes = [n for n in recording.notes if not n.endswith('(duplicate)')]
+        warn(f'left out {sum(odd.values())} recorded message(s) '
+             f'({", ".join(f"{k} {n}" for k, n in odd.items())}):\n  ' + '\n  '.join(notes[:10]))
     summary = report.summarize(recording, scenario.truth, params, mission, facts)
     summary['recording'] = {'messages_read': tape.read, 'damage': tape.damage}
     summary['authentication'] = {'keystore': keys, 'checked': keys is not None,

@@ -451,8 +451,12 @@ def _replay(capsys, *argv):
 def test_a_replay_writes_what_the_demo_wrote(recorded, tmp_path, capsys):
     path = recorded()
     status, out, err = _replay(capsys, path, '--out', tmp_path / 'a')
-    assert status == 0 and err == '', err
+    # Unsigned and with no keystore named: reported, and said to be unchecked.
+    assert status == 0 and err == ('smog replay: warning: signatures not checked: no keystore '
+                                   '(give --keystore DIR)\n'), err
     summary = json.loads((tmp_path / 'a' / 'summary.json').read_text())
+    assert summary['authentication'] == {'keystore': None, 'checked': False,
+                                         'unauthenticated': 0}
     assert summary['mission']['scenario'] == 'synthetic' and summary['mission']['episodes'] == 2
     assert summary['mission']['wall_s'] == 1.5            # the run's facts, from RUN
     assert summary['recording'] == {'messages_read': 31, 'damage': None}

@@ -26,19 +26,30 @@ class Verdict:
 class Refusals:
     """Counters of a node's refusals (and of anything else it counts), and the log line."""
 
+    # Refusals logged, to say each once: a re-sent message refused again is counted only.
+    # Bounded: a long mission's refusals of distinct keys would otherwise pile up.
+    SAID_MAX = 4096
+
     def __init__(self, logger, kinds=(), counts: Counter | None = None):
         self.logger = logger
         # A core that counts its own verdicts (the coordinator) shares its Counter here.
         self.counts = Counter() if counts is None else counts
         self.counts.update({k: 0 for k in kinds})  # reported from the start, even at 0
+        self._said: set = set()
 
     def refuse(self, kind: str, what: str, reason: str) -> None:
         self.counts[kind] += 1
         self.log(kind, what, reason)
 
     def log(self, kind: str, what: str, reason: str) -> None:
-        """Log a refusal that was counted elsewhere (by a core's own verdict)."""
-        # Two call sites: rclpy fixes a call site's severity at its first enabled call.
+        """Log a refusal that was counted elsewhere (by a core's own verdict), the first time
+        it is made for its reason."""
+        if (kind, what, reason) in self._said:
+            return
+        if len(self._said) >= self.SAID_MAX:
+            self._said.clear()
+        self._said.add((kind, what, reason))
+        # One call site per severity: rclpy fixes a call site's severity at its first call.
         if kind == 'duplicate':
             self.logger.debug(f'{what} refused ({kind}): {reason}')
         elif kind == 'conflict':

@@ -26,3 +26,30 @@ def test_duplicate_then_other_kinds_with_debug_enabled():
     for kind in ('duplicate', 'stale', 'duplicate', 'invalid'):
         r.refuse(kind, 'observation', 'because')
     assert r.counts == {'duplicate': 2, 'stale': 1, 'invalid': 1}
+
+
+class _Lines:
+    """A logger that keeps its lines."""
+
+    def __init__(self):
+        self.lines = []
+
+    def debug(self, line):
+        self.lines.append(('debug', line))
+
+    def warning(self, line):
+        self.lines.append(('warning', line))
+
+    def error(self, line):
+        self.lines.append(('error', line))
+
+
+def test_a_refusal_is_logged_once_for_its_reason_and_counted_every_time():
+    log = _Lines()
+    r = Refusals(log)
+    for _ in range(50):   # a re-sent message, refused again and again
+        r.refuse('stale', 'waypoint (episode 0, step 3)', 'step 3 already flown')
+    r.refuse('stale', 'waypoint (episode 0, step 4)', 'step 4 already flown')
+    r.refuse('conflict', 'observation', 'another reading of its key')
+    assert r.counts == {'stale': 51, 'conflict': 1}
+    assert [level for level, _ in log.lines] == ['warning', 'warning', 'error']

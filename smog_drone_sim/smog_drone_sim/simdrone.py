@@ -81,6 +81,8 @@ class SimDrone:
         if not len(ids) == len(start_cells) == len(budgets):
             return Rejection('invalid', f'episode {episode}: {len(ids)} drones, '
                                         f'{len(start_cells)} start cells, {len(budgets)} budgets')
+        if len(set(ids)) != len(ids):  # two drones of one name: neither could be heard
+            return Rejection('invalid', f'episode {episode}: drone ids {ids} are not distinct')
         if len(set(start_cells)) != len(start_cells):  # the env's starts are distinct
             return Rejection('invalid', f'episode {episode}: start cells {list(start_cells)} '
                                         'are not distinct')
@@ -98,8 +100,10 @@ class SimDrone:
         return self._report(moved=True, flight_s=0.0)
 
     def behind(self, episode: int, step: int) -> bool:
-        """Whether the assimilator's record at (episode, step) is ahead of this drone."""
-        return self.fleet is not None and episode == self.episode and step > self.step
+        """Whether the assimilator's record at (episode, step) is ahead of this drone (one that
+        has landed is done with the episode: the slots after its landing are not its own)."""
+        return (self.fleet is not None and episode == self.episode and step > self.step
+                and not (self.last is not None and self.last.landed))
 
     def resume(self, episode: int, step: int, cell: int, budget: float, landed: bool) -> None:
         """Take up the assimilator's record of this drone at (episode, step) when the drone

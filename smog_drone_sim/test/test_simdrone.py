@@ -43,6 +43,9 @@ def test_keys():
     assert d.start(0, ['drone_0', 'drone_1'], [0, 10], [120.0, 160.0]).kind == 'duplicate'
     assert d.start(0, ['drone_1'], [5], [100.0]).kind == 'conflict'  # the same key, another plan
     assert d.start(1, ['drone_0'], [5], [100.0]).kind == 'invalid'
+    # Two drones of one name: a deadlock (only one of them could ever be heard), refused.
+    twice = d.start(1, ['drone_0', 'drone_0', 'drone_1'], [1, 2, 3], [100.0] * 3)
+    assert twice.kind == 'invalid' and 'not distinct' in twice.reason and d.episode == 0
     assert SimDrone('x', GRID, TRUTH).fly(0, 1, 3, False).kind == 'not_started'
 
 
@@ -90,6 +93,13 @@ def test_a_drone_behind_the_record_resumes_from_it_and_flies_on():
     assert d.fly(0, 4, 13, False).kind == 'future'
     r = d.fly(0, 3, 13, False)
     assert (r.step, r.cell, r.ppm, r.budget_remaining) == (3, 13, 13.0, 10.0)
+
+
+def test_a_landed_drone_is_never_behind_the_record():
+    """The slots after its landing are the others': a clean mission's end is no resumption."""
+    d = _drone()
+    assert d.fly(0, 1, 0, True).landed
+    assert not d.behind(0, 5)
 
 
 def test_a_record_not_ahead_or_not_takeable_changes_nothing():
