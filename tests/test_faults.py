@@ -359,8 +359,9 @@ class Flood:
             k += 1
 
     def close(self):
+        # The node outlives the publishing thread: never destroyed while it publishes.
         self.stop.set()
-        self.thread.join(5)
+        self.thread.join()
         self.node.destroy_node()
 
 

@@ -130,7 +130,10 @@ def verifier(keystore_dir: str) -> Callable[[str, bytes], Optional[str]]:
         except RuntimeError as exc:   # rclpy's RMWError: not a message of its topic's type
             return f'not a {kind.__name__}: {exc}'
         verdict = check.judge(topic, msg)
-        return None if verdict.accepted else verdict.reason
+        if not verdict.accepted:
+            return verdict.reason
+        check.taken(topic, msg)   # what the mission's nodes took (a recording holds no more)
+        return None
     return verify
 
 

@@ -160,6 +160,7 @@ class Verifier:
         self.newest: dict = {}   # (signer, topic) -> newest sequence number taken
 
     def judge(self, topic: str, msg) -> Verdict:
+        """The verdict on a message's proof of sender; it changes nothing (see taken)."""
         a, trust = msg.auth, self.trust
         if len(a.signature) == 0:
             return Verdict('unauthenticated', 'unsigned')
@@ -181,5 +182,11 @@ class Verifier:
         if a.seq < self.newest.get(key, 0):
             return Verdict('replayed', f'{a.signer} sequence {a.seq}, older than the '
                            f'{self.newest[key]} already taken on {topic}')
-        self.newest[key] = a.seq
         return Verdict('accepted')
+
+    def taken(self, topic: str, msg) -> None:
+        """A message judged accepted was taken (its content too): older ones of its signer on
+        the topic are replays from now on. Only once taken: a signed message refused for its
+        content (a faulty insider's) must not make the genuine one it came before a replay."""
+        key = (msg.auth.signer, topic)
+        self.newest[key] = max(self.newest.get(key, 0), msg.auth.seq)

@@ -35,6 +35,7 @@ class Refusals:
         # A core that counts its own verdicts (the coordinator) shares its Counter here.
         self.counts = Counter() if counts is None else counts
         self.counts.update({k: 0 for k in kinds})  # reported from the start, even at 0
+        self.refused = 0   # refusals made by refuse() and log() (counts holds other tallies too)
         self._said: set = set()
 
     def refuse(self, kind: str, what: str, reason: str) -> None:
@@ -44,6 +45,7 @@ class Refusals:
     def log(self, kind: str, what: str, reason: str) -> None:
         """Log a refusal that was counted elsewhere (by a core's own verdict), the first time
         it is made for its reason."""
+        self.refused += 1
         if (kind, what, reason) in self._said:
             return
         if len(self._said) >= self.SAID_MAX:

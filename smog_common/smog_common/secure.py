@@ -77,15 +77,22 @@ class Security:
     def guard(self, topic: str, what: str, callback):
         """(topic, a subscription callback that hands on only messages proven for it)."""
         resolved = self.name(topic)
+        return topic, lambda msg: self.take(resolved, msg, what, callback)
 
-        def guarded(msg):
-            if self.admits(resolved, msg, what):
-                callback(msg)
-        return topic, guarded
+    def take(self, topic: str, msg, what: str, handle) -> None:
+        """handle(msg) if the message proves its sender (admits); a message `handle` refused
+        nothing of is taken (Verifier.taken: the signer's newest on the topic)."""
+        if not self.admits(topic, msg, what):
+            return
+        refused = self.refusals.refused
+        handle(msg)
+        if self.verifier is not None and self.refusals.refused == refused:
+            self.verifier.taken(topic, msg)
 
     def admits(self, topic: str, msg, what: str) -> bool:
-        """Whether a message taken from `topic` (its name in the mission) proves its sender;
-        else counted and, the first time for its source and reason, logged."""
+        """Whether a message from `topic` (its name in the mission) proves its sender; else
+        counted and, the first time for its source and reason, logged. Use take(), which also
+        marks it taken."""
         if self.verifier is None:
             return True
         v = self.verifier.judge(topic, msg)

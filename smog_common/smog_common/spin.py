@@ -1,19 +1,23 @@
 """The one way every smog node runs: Jazzy's shutdown idiom, and bad parameters as one line.
 
-    try: spin / except (KeyboardInterrupt, ExternalShutdownException) / finally: close();
-    rclpy.try_shutdown()   (no `with rclpy.init()`: that is newer than Jazzy)
+    spin until SIGINT / finally: close(); rclpy.try_shutdown()
+    (no `with rclpy.init()`: that is newer than Jazzy)
 
-SIGINT is Python's own KeyboardInterrupt, not rclpy's signal handler (which shuts the context
-down from a thread of its own), so teardown is one thread, in order: spin ends, the node's own
-`close()` (a checkpoint, a journal, a MAVLink link), the context is shut down, and the process
-exits. The node is not destroyed one entity at a time: rcl_node_fini hung now and then after
-SIGINT (about once in 40 missions, with either signal handling), holding the GIL, until the
-launcher's SIGTERM; the process's end releases everything instead.
+SIGINT is neither rclpy's signal handler (which shuts the context down from a thread of its
+own) nor Python's KeyboardInterrupt (raised between any two bytecodes, also inside rclpy's
+message conversion, where pybind11 turns it into a RuntimeError and the node dies with a
+traceback and exit status 1: seen at a mission's end under a flood). It only sets a flag that
+the loop reads at its next wake, so teardown is one thread, in order: spin ends, the node's
+own `close()` (a checkpoint, a journal, a MAVLink link), the context is shut down, and the
+process exits. The node is not destroyed one entity at a time: rcl_node_fini hung now and then
+after SIGINT (about once in 40 missions, with either signal handling), holding the GIL, until
+the launcher's SIGTERM; the process's end releases everything instead.
 """
 import faulthandler
 import os
 import signal
 import sys
+import threading
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -28,18 +32,21 @@ def run(node_class, args=None) -> None:
     # A node still running when the launcher escalates to SIGTERM is stuck: say where (every
     # thread's stack, on stderr), then die as SIGTERM does.
     faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
+    # Until the node is built, Ctrl-C interrupts whatever it waits for.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    stop = threading.Event()
     try:
         try:
             node = node_class()
         except (ValueError, OSError, ParameterException) as e:  # bad parameters or files
             print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
             raise SystemExit(1) from None
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -104,8 +104,21 @@ def test_an_older_message_of_a_signer_is_a_replay_and_the_genuine_flow_goes_on(s
     new = s.sign('/drone_0/waypoint', _waypoint(step=3))
     assert new.auth.seq > old.auth.seq
     assert v.judge('/drone_0/waypoint', new).accepted
+    v.taken('/drone_0/waypoint', new)
     assert v.judge('/drone_0/waypoint', old).kind == 'replayed'
     assert v.judge('/drone_0/waypoint', new).accepted
+
+
+def test_a_signed_message_judged_but_not_taken_makes_no_replay(store):
+    """An insider's later-signed message refused for its content must not make the genuine
+    earlier-signed one (and its re-sends) a replay: only a taken message moves the signer on."""
+    v, s = Verifier(store[1]), _signer(store, '/drone_0/policy')
+    genuine = s.sign('/drone_0/waypoint', _waypoint(step=2))
+    forged = s.sign('/drone_0/waypoint', _waypoint(step=2, cell=99))
+    assert v.judge('/drone_0/waypoint', forged).accepted   # signed: content is the node's
+    assert v.judge('/drone_0/waypoint', genuine).accepted
+    v.taken('/drone_0/waypoint', genuine)
+    assert v.judge('/drone_0/waypoint', genuine).accepted   # its re-send
 
 
 def test_a_restarted_signer_counts_on_above_what_it_signed(store):

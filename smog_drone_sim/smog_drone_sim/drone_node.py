@@ -86,9 +86,10 @@ class DroneNode(Node):
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
         # Only a state ahead of the drone is any use to it: the rest is not even checked.
-        if not self.core.behind(m.episode, m.step) or \
-                not self.security.admits(topics.GLOBAL_STATE, m, 'global state'):
-            return
+        if self.core.behind(m.episode, m.step):
+            self.security.take(topics.GLOBAL_STATE, m, 'global state', self.take_state)
+
+    def take_state(self, m: GlobalState):
         # The policies' judge (smog_common/state_gate.py): a malformed state (done while
         # drones fly, a budget below 0, off the grid...) is no record to take up.
         try:

@@ -105,25 +105,26 @@ class PolicyNode(Node):
     def x_b(self):
         return self.gate.background
 
-    def _read(self, raw: bytes, kind, topic: str, maps: int, what: str):
-        """The message of `raw` bytes from `topic` (maps: how many maps it carries), or None,
-        refused: too big, not such a message, or not proven to come from its sender."""
+    def _read(self, raw: bytes, kind, topic: str, maps: int, what: str, handle):
+        """handle(the message of `raw` bytes from `topic`) (maps: how many maps it carries),
+        unless it is refused: too big, not such a message, or not proven to come from its
+        sender."""
         limit = self.gate.max_bytes(maps)
         if len(raw) > limit:
-            self.refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the {limit} '
-                                 f'of {maps} map(s) of {self.gate.max_cells_now} cells')
-            return None
+            return self.refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the '
+                                        f'{limit} of {maps} map(s) of {self.gate.max_cells_now} '
+                                        'cells')
         try:
             msg = deserialize_message(raw, kind)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
-            self.refusals.refuse('invalid', what, str(e))
-            return None
-        return msg if self.security.admits(topic, msg, what) else None
+            return self.refusals.refuse('invalid', what, str(e))
+        self.security.take(topic, msg, what, handle)
 
     def on_background(self, raw: bytes):
-        msg = self._read(raw, PollutionMap, topics.BACKGROUND, 1, 'background map')
-        if msg is None:
-            return
+        self._read(raw, PollutionMap, topics.BACKGROUND, 1, 'background map',
+                   self.take_background)
+
+    def take_background(self, msg: PollutionMap):
         try:
             grid, values = map_grid(msg), map_values(msg, self.gate.max_cells_now)
         except ValueError as e:
@@ -140,9 +141,9 @@ class PolicyNode(Node):
             self.advance()
 
     def on_state(self, raw: bytes):
-        m = self._read(raw, GlobalState, topics.GLOBAL_STATE, 2, 'global state')
-        if m is None:
-            return
+        self._read(raw, GlobalState, topics.GLOBAL_STATE, 2, 'global state', self.take_state)
+
+    def take_state(self, m: GlobalState):
         try:
             s = StateIn.from_msg(m, self.gate.max_cells_now)
         except ValueError as e:
