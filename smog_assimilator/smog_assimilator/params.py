@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
-from smog_common.params import param
+from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 from .schedule import ScheduleConfig
@@ -80,6 +80,17 @@ class AssimilatorParams:
                                      'fleet is incomplete (with a warning); recovered from '
                                      'the journal, silence is judged once the whole fleet '
                                      'is heard or this long after the start')
+
+    def __post_init__(self):
+        require(self, at_least_0=('episodes', 'steps', 'eval_every', 'eval_seed', 'seed',
+                                  'switch_episode', 'max_ppm_per_m', 'resend_s', 'linger_s',
+                                  'viewers'),
+                above_0=('eval_episodes', 'silence_s', 'slot_timeout_s', 'max_missed', 'ppm_max',
+                         'diagnostics_period_s', 'startup_timeout_s'))
+        self.mission()   # the mission's own ranges: alpha, delta, budgets, ...
+        if self.start_cells != (-1,) and len(self.start_cells) != self.n_drones:
+            raise ValueError(f'start_cells: [-1] or one cell per drone ({self.n_drones}), got '
+                             f'{list(self.start_cells)}')
 
     def schedule(self) -> ScheduleConfig:
         return ScheduleConfig(episodes=self.episodes, steps=self.steps,

@@ -256,6 +256,7 @@ launch:
         - {name: alpha, value: "$(eval 'float($(var alpha))')"}
         - {name: delta, value: "$(eval 'float($(var delta))')"}
         - {name: checkpoint, value: "'$(var checkpoint)'"}
+        - {name: n_drones, value: $(var n_drones)}
         - {name: seed, value: $(var seed)}
         - {name: budget, value: "$(eval 'float($(var budget))')"}
         - {name: preset, value: "'$(var preset)'"}

@@ -8,7 +8,8 @@ With no FILE, runs smog_bringup's installed mission.launch.yaml. A mission file 
 parameter folder and removed with it, unless keystore:=DIR (or $SMOG_KEYSTORE) names one or
 security:=false. PKG FILE finds FILE in the
 package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
-(0 clean, 1 a process failed), or 2 when the file or its arguments are wrong.
+(0 clean, 1 a process failed), or 2 when the file or its arguments are wrong, or a node's
+parameters would be refused (smog_bringup.preflight: each problem once, no node started).
 """
 
 import argparse
@@ -17,7 +18,7 @@ import shutil
 import sys
 import tempfile
 
-from smog_bringup import launcher
+from smog_bringup import launcher, preflight
 from smog_common import keystore
 
 PARAMS_DIR_ENV = 'SMOG_LAUNCH_PARAMS_DIR'
@@ -117,6 +118,12 @@ def main(argv=None) -> int:
             specs = description.resolve(arguments, params_dir=params_dir)
         except launcher.LaunchError as exc:
             print(f'launch: error: {exc}', file=sys.stderr)
+            return 2
+        # The nodes would refuse these one by one at their start: say each once, start none.
+        refused = preflight.problems(specs)
+        for line in refused:
+            print(f'launch: error: {line}', file=sys.stderr)
+        if refused:
             return 2
         return launcher.run(specs)
     finally:

@@ -416,7 +416,8 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'next_scenario': '', 'switch_episode': 0, 'seed': 7,
                                 'security': True, 'keystore': ''}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
-                                'checkpoint': '123', 'seed': 7, 'alpha': 0.3, 'delta': 0.014,
+                                'checkpoint': '123', 'n_drones': 2, 'seed': 7, 'alpha': 0.3,
+                                'delta': 0.014,
                                 'budget': 2000.0, 'preset': 'quick', 'scheme': 'difference',
                                 'run_dir': '',
                                 'checkpoint_every': 1000, 'init_checkpoint': '',

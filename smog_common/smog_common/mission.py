@@ -3,6 +3,8 @@ background was made and what BLUE assumes of it, the reward scheme, and the per-
 random choices. The one source of the mission's defaults."""
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -40,9 +42,41 @@ class MissionConfig:
     sensor_noise: float = 0.0
     seed: int = 0
 
+    def __post_init__(self):
+        # Every node and the env build one: a mission out of range is refused where it is
+        # made, with the parameter's name (the launcher checks them before any node starts).
+        if isinstance(self.n_drones, bool) or not isinstance(self.n_drones, numbers.Integral) \
+                or self.n_drones < 1:
+            raise ValueError(f'n_drones must be a whole number >= 1, got {self.n_drones!r}')
+        budgets = np.atleast_1d(np.asarray(self.budgets, dtype=np.float64))
+        if not np.all(np.isfinite(budgets) & (budgets > 0)):
+            raise ValueError(f'budgets must be finite and > 0 m, got {self.budgets!r}')
+        if budgets.size not in (1, self.n_drones):
+            raise ValueError(f'budgets: one value or one per drone ({self.n_drones}), got '
+                             f'{budgets.size}')
+        _in_range('alpha', self.alpha, 0.0, 1.0, 'background-error std sigma = alpha x_b; the '
+                  'paper studies 0.1-0.7')
+        _in_range('delta', self.delta, 0.0, math.inf, '1/m, correlation exp(-delta d)')
+        _in_range('speed', self.speed, 0.0, math.inf, 'm/s')
+        for name in ('v0', 'hover', 'sensor_noise'):
+            _in_range(name, getattr(self, name), 0.0, math.inf, '', low_open=False)
+        if self.bias not in BIAS_MODES:
+            raise ValueError(f'bias must be one of {", ".join(BIAS_MODES)}, got {self.bias!r}')
+        if isinstance(self.K, bool) or not isinstance(self.K, numbers.Integral) or self.K < 1:
+            raise ValueError(f'K (simulations averaged into x_b) must be >= 1, got {self.K!r}')
+
     def budget_array(self) -> np.ndarray:
         b = np.broadcast_to(np.asarray(self.budgets, dtype=np.float64), (self.n_drones,))
         return b.copy()
+
+
+def _in_range(name, value, low, high, why, low_open=True):
+    ok = not isinstance(value, bool) and isinstance(value, numbers.Real) and \
+        math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        span = f'in {"(" if low_open else "["}{low:g}, {high:g}]' if high < math.inf else \
+            f'{">" if low_open else ">="} {low:g}'
+        raise ValueError(f'{name} must be {span}, got {value!r}' + (f' ({why})' if why else ''))
 
 
 def drone_ids(n_drones: int) -> list[str]:

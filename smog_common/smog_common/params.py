@@ -8,6 +8,7 @@ Mission-wide defaults come from `mission.MissionConfig`.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 
@@ -35,6 +36,34 @@ def _as_real(name: str, value):
     return tuple(one(v) for v in value) if isinstance(value, (list, tuple)) else one(value)
 
 
+def require(spec, at_least_0=(), above_0=()) -> None:
+    """Every real-valued parameter of `spec` is finite (inf or NaN would fail later, in a timer
+    or a message, far from its cause), those named in at_least_0 >= 0, in above_0 > 0: each
+    refused here by its parameter's name, before a core refuses it by its own."""
+    for f in dataclasses.fields(spec):
+        v = getattr(spec, f.name)
+        if any(isinstance(x, float) and not math.isfinite(x)
+               for x in (v if isinstance(v, tuple) else (v,))):
+            raise ValueError(f'{f.name} must be finite, got {v!r}')
+    for names, rule, ok in ((at_least_0, '>= 0', lambda v: v >= 0),
+                            (above_0, '> 0', lambda v: v > 0)):
+        for name in names:
+            if not ok(getattr(spec, name)):
+                raise ValueError(f'{name} must be {rule}, got {getattr(spec, name)!r}')
+
+
+def build(spec, values: dict):
+    """A spec instance from parameter values by name (the rest at their defaults), typed as a
+    node takes them (declare): what the launcher checks before a node starts."""
+    kwargs = {}
+    for name, default, _ in entries(spec):
+        v = values.get(name, default)
+        if _is_real(default):
+            v = _as_real(name, v)
+        kwargs[name] = tuple(v) if isinstance(default, tuple) else v
+    return spec(**kwargs)
+
+
 def declare(node, spec):
     """Declare every parameter of `spec` on an rclpy node; its values as a spec instance.
 
@@ -45,11 +74,7 @@ def declare(node, spec):
     from rcl_interfaces.msg import ParameterDescriptor
     values = {}
     for name, default, doc in entries(spec):
-        real = _is_real(default)
         declared = list(default) if isinstance(default, tuple) else default
-        v = node.declare_parameter(name, declared, ParameterDescriptor(
-            description=doc, dynamic_typing=real)).value
-        if real:
-            v = _as_real(name, v)
-        values[name] = tuple(v) if isinstance(default, tuple) else v
-    return spec(**values)
+        values[name] = node.declare_parameter(name, declared, ParameterDescriptor(
+            description=doc, dynamic_typing=_is_real(default))).value
+    return build(spec, values)

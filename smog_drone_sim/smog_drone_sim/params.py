@@ -2,11 +2,10 @@
 each refused at start with its name when out of range."""
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
-from smog_common.params import param
+from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 _M = MissionConfig()
@@ -15,22 +14,6 @@ _NET_SCHEMES = ('tcp', 'tcpin', 'udp', 'udpin', 'udpout', 'udpbcast')
 _OTHER_SCHEMES = ('mcast', 'uds', 'unix', 'ws', 'wss', 'wsserver', 'csv')
 RESEND_DOC = ('s between re-sends of the latest observation until a newer waypoint is flown '
               '(at-least-once delivery); 0 = never re-send')
-
-
-def _require(spec, at_least_0=(), above_0=()) -> None:
-    """Every real-valued parameter of `spec` is finite (inf or NaN would fail later, in a timer
-    or a message, far from its cause), those named in at_least_0 >= 0, in above_0 > 0: each
-    refused here by its parameter's name, before a core refuses it by its own."""
-    for f in fields(spec):
-        v = getattr(spec, f.name)
-        if any(isinstance(x, float) and not math.isfinite(x)
-               for x in (v if isinstance(v, tuple) else (v,))):
-            raise ValueError(f'{f.name} must be finite, got {v!r}')
-    for names, rule, ok in ((at_least_0, '>= 0', lambda v: v >= 0),
-                            (above_0, '> 0', lambda v: v > 0)):
-        for name in names:
-            if not ok(getattr(spec, name)):
-                raise ValueError(f'{name} must be {rule}, got {getattr(spec, name)!r}')
 
 
 def _check_connection(url: str) -> None:
@@ -72,7 +55,7 @@ class DroneParams:
     keystore: str = param('', KEYSTORE_DOC)
 
     def __post_init__(self):
-        _require(self, at_least_0=('switch_episode', 'hover_s', 'time_scale', 'sensor_noise_std',
+        require(self, at_least_0=('switch_episode', 'hover_s', 'time_scale', 'sensor_noise_std',
                                    'seed', 'altitude_m', 'resend_s'),
                  above_0=('speed', 'status_period_s'))
 
@@ -115,7 +98,7 @@ class BridgeParams:
                                     'cell again for a fresh position')
 
     def __post_init__(self):
-        _require(self, at_least_0=('sensor_noise_std', 'seed', 'resend_s'),
+        require(self, at_least_0=('sensor_noise_std', 'seed', 'resend_s'),
                  above_0=('baud', 'altitude_m', 'speed_m_s', 'arrival_radius_m',
                           'heartbeat_timeout_s', 'status_period_s', 'max_sample_age_s'))
         if not 1 <= self.source_system <= 255:

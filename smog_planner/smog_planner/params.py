@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from smog_common.mission import MissionConfig
-from smog_common.params import param
+from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
 _M = MissionConfig()
@@ -13,8 +13,9 @@ _M = MissionConfig()
 MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
                'greedy_variance': ('alpha', 'delta', 'v0'),
                'greedy_variance_per_m': ('alpha', 'delta', 'v0'),
-               'greedy': ('checkpoint', 'device', 'epsilon', 'seed')}
+               'greedy': ('checkpoint', 'device', 'epsilon', 'seed', 'n_drones')}
 # mode 'train' (online.py) is no policy of policies.py: the node builds its learner itself.
+MODES = (*MODE_PARAMS, 'train')
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,8 @@ class PolicyParams:
                       'checkpoint), random, lawnmower, greedy_variance, train (online C51 '
                       'training, online.py)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
+    n_drones: int = param(0, "the mission's fleet size: mode greedy refuses at start a "
+                          'checkpoint made for another (0 = not checked)')
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
     epsilon: float = param(0.0, 'exploration of the greedy policy')
@@ -52,6 +55,17 @@ class PolicyParams:
                             'state is accepted (at-least-once delivery); 0 = never re-send')
     max_cells: int = param(1_000_000, 'the largest map accepted before the grid is known (a '
                            'bigger message is refused unread); then the grid bounds them')
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f'mode {self.mode!r} is no mode: use one of {", ".join(MODES)}')
+        if self.mode == 'greedy' and not self.checkpoint:
+            raise ValueError("mode greedy (learned C51) needs checkpoint=<path>")
+        require(self, at_least_0=('seed', 'resend_s', 'checkpoint_every', 'n_drones'),
+                above_0=('threads', 'max_cells'))
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f'epsilon must be in [0, 1], got {self.epsilon!r}')
+        self.mission(1)   # the mission's own ranges: alpha, delta, the budget, ...
 
     def mission(self, n_drones: int) -> MissionConfig:
         return MissionConfig(n_drones=n_drones, budgets=self.budget, alpha=self.alpha,

@@ -29,6 +29,7 @@ from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.kinematics import Fleet
 
 from .observation import encode_observations, encode_state
+from .params import MODE_PARAMS
 
 __all__ = [
     'TeamView', 'view_from_state', 'view_from_env', 'Policy', 'RandomNavigation', 'Lawnmower',
@@ -36,7 +37,7 @@ __all__ = [
     'run_episode',
 ]
 
-POLICY_NAMES = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m', 'greedy')
+POLICY_NAMES = tuple(MODE_PARAMS)   # the modes of the policy node that are policies here
 
 # Dense n x n posterior covariance: 10^4 cells is already ~0.8 GB per matrix.
 GREEDY_MAX_N = 10_000
@@ -463,7 +464,9 @@ def make_policy(name: str, **kwargs) -> Policy:
 
     'random' (seed), 'lawnmower' (seed), 'greedy_variance' and 'greedy_variance_per_m' (alpha,
     delta, v0, sigma_floor),
-    'greedy' (checkpoint: path of a BatchedC51 checkpoint; device='cpu', epsilon, seed).
+    'greedy' (checkpoint: path of a BatchedC51 checkpoint, or of an online training run;
+    device='cpu', epsilon, seed; n_drones: the mission's fleet, which the checkpoint must fit,
+    0 = not checked).
     """
     if name == 'random':
         return RandomNavigation(**kwargs)
@@ -478,12 +481,17 @@ def make_policy(name: str, **kwargs) -> Policy:
         path = kw.pop('checkpoint', None)
         if not path:
             raise ValueError("policy 'greedy' (learned C51) needs checkpoint=<path>")
-        device = kw.pop('device', 'cpu')
+        device, n_drones = kw.pop('device', 'cpu'), kw.pop('n_drones', 0)
         if os.path.isdir(path):  # an online training run: its drones' newest checkpoints
             from .online import team_net
-            return LearnedPolicy(team_net(path), **kw)
-        from .c51 import BatchedC51  # torch only when a learned policy is asked for
-        return LearnedPolicy(BatchedC51.load(path, device), **kw)
+            learner = team_net(path)
+        else:
+            from .c51 import BatchedC51  # torch only when a learned policy is asked for
+            learner = BatchedC51.load(path, device)
+        if n_drones and learner.n_agents != n_drones:
+            raise ValueError(f'checkpoint {path} holds a team of {learner.n_agents} drone(s) '
+                             f'({learner.n_actions - 1} cells); this mission flies {n_drones}')
+        return LearnedPolicy(learner, **kw)
     raise ValueError(f'unknown policy {name!r}; choose one of {POLICY_NAMES}')
 
 

@@ -1,0 +1,57 @@
+"""The mission checked before any node starts (preflight.py): each problem once, naming the
+nodes; the checkpoint against the fleet; the parameters typed as the nodes take them."""
+import pathlib
+
+import pytest
+
+from smog_bringup import launch_main, preflight
+from smog_bringup.launcher import LaunchDescription
+
+MISSION = str(pathlib.Path(__file__).resolve().parents[1] / 'launch' / 'mission.launch.yaml')
+
+
+def problems(tmp_path, *args):
+    return preflight.problems(LaunchDescription.from_file(
+        MISSION, ['security:=false', *args], params_dir=str(tmp_path)))
+
+
+def test_the_default_mission_has_no_problem(tmp_path):
+    assert problems(tmp_path) == []
+    assert problems(tmp_path, 'n_drones:=8', 'vehicle:=sitl', 'mode:=train') == []
+
+
+def test_a_bad_value_is_said_once_for_every_node_it_concerns(tmp_path):
+    found = problems(tmp_path, 'n_drones:=2', 'time_scale:=-1.0', 'alpha:=2.0', 'mode:=foo')
+    assert found == [
+        'alpha must be in (0, 1], got 2.0 (background-error std sigma = alpha x_b; the paper '
+        'studies 0.1-0.7) (assimilator-1)',
+        'time_scale must be >= 0, got -1.0 (drone_0_sim-3, drone_1_sim-5)',
+        "mode 'foo' is no mode: use one of random, lawnmower, greedy_variance, "
+        'greedy_variance_per_m, greedy, train (drone_0_policy-4, drone_1_policy-6)']
+
+
+@pytest.mark.parametrize('arg,why', [('delta:=0.0', 'delta must be > 0'),
+                                     ('budget:=-5.0', 'budgets must be finite and > 0'),
+                                     ('silence_s:=0.0', 'silence_s must be > 0'),
+                                     ('mode:=greedy', 'needs checkpoint')])
+def test_out_of_range_mission_parameters(tmp_path, arg, why):
+    assert any(why in line for line in problems(tmp_path, arg)), problems(tmp_path, arg)
+
+
+def test_a_checkpoint_for_another_fleet_is_refused_naming_the_file(tmp_path):
+    from smog_planner.c51 import BatchedC51
+    from smog_planner.observation import obs_dim
+    path = str(tmp_path / 'one_drone.pt')
+    BatchedC51(1, obs_dim(100, 1), 101, seed=0).save(path)
+    found = problems(tmp_path, 'n_drones:=3', 'mode:=greedy', f'checkpoint:={path}')
+    assert found == [f'checkpoint {path} holds a team of 1 drone(s) (100 cells); this mission '
+                     'flies 3 (drone_0_policy-4, drone_1_policy-6, drone_2_policy-8)']
+    assert problems(tmp_path, 'n_drones:=1', 'mode:=greedy', f'checkpoint:={path}') == []
+    missing = problems(tmp_path, 'mode:=greedy', f'checkpoint:={tmp_path}/none.pt')
+    assert len(missing) == 1 and 'none.pt' in missing[0]
+
+
+def test_the_launch_refuses_before_starting_any_node(capsys):
+    assert launch_main.main(['security:=false', 'time_scale:=-1']) == 2
+    err = capsys.readouterr().err
+    assert err.count('time_scale must be >= 0') == 1 and '[INFO]' not in err
