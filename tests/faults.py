@@ -799,19 +799,24 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             forger.send(case.topic, msgs)
             o.injected, o.obs_forged = True, len(msgs) if case.topic.endswith('observation') else 0
             # The case's episode must finish, as in the clean run.
-            # The assimilator's word, not the wire's: a forged done state is on the wire too.
+            # The assimilator's word, not the wire's: a forged done state is on the wire too,
+            # and an insider's is signed as the genuine one is: only what we did not send
+            # counts (the log line can come before the final state reaches the recorder).
+            def own(e=e):
+                return [s for s in rec.states(e) if not any(s == f for f in forger.sent)]
             try:
                 rec.wait_for(lambda r, e=e: any(f']: episode {e} done' in line
                                                 for line in list(mission.lines)),
                              3 * ref.duration_s + 2 * SILENCE_S + 5, f'the end of episode {e}')
-                rec.wait_for(lambda r, e=e: any(s.done for s in r.states(e)), 5,
+                rec.wait_for(lambda r: any(s.done for s in own()), 5 + 3 * ref.duration_s,
                              f'the final state of episode {e}')
                 o.finished = True
             except AssertionError:
                 o.fail(f'episode {e} did not finish (stalled at step '
-                       f'{max([s.step for s in rec.states(e)], default=-1)})')
-            final = max((s for s in rec.states(e) if s.done), key=lambda s: s.step, default=None)
-            times = [t for t, s in rec.timed(GS) if s.episode == e]
+                       f'{max([s.step for s in own()], default=-1)})')
+            final = max((s for s in own() if s.done), key=lambda s: s.step, default=None)
+            times = [t for t, s in rec.timed(GS)
+                     if s.episode == e and not any(s == f for f in forger.sent)]
             if final is not None:
                 o.maps_equal = _equal(final, ref.final)
                 o.mae = float(np.mean(np.abs(map_values(final.analysis)

@@ -410,19 +410,26 @@ def test_a_stranger_flooding_every_topic_changes_nothing(tmp_path):
         assert refusing.get(node, 0) > 0, (node, refusing)
 
 
-def test_a_required_node_failing_at_start_up_ends_the_mission_with_the_reason():
+@pytest.mark.parametrize('name,value,mark', [
+    # Out of range: the launcher refuses it before any node starts, once for all the drones.
+    ('time_scale', -1.0, 'launch: error: time_scale must be >= 0'),
+    # Only the nodes can tell (they read the file): the required assimilator fails at start.
+    ('scenario', '/nonexistent/field.csv', 'FATAL')])
+def test_a_mission_that_cannot_start_ends_at_once_with_the_reason(name, value, mark):
     t0 = time.monotonic()
-    mission = Mission(**mission_args('plan', 1, time_scale=-1.0))
+    mission = Mission(**mission_args('plan', 1, **{name: value}))
     try:
         rc = mission.wait(60)
     finally:
         mission.kill()
     wall = time.monotonic() - t0
-    reason = [x for x in mission.lines if 'time_scale' in x and ('FATAL' in x or 'ERROR' in x)]
-    _fault_row('startup_failure_time_scale', rc != 0 and bool(reason) and wall < 30, rc=rc,
+    reason = [x for x in mission.lines if mark in x and str(value) in x]
+    _fault_row(f'startup_failure_{name}', rc != 0 and bool(reason) and wall < 30, rc=rc,
                finish_s=f'{wall:.1f}', reasons=(reason or ['no reason printed'])[0][:200])
     assert rc != 0, mission.tail(30)
     assert reason, mission.tail(30)
+    if mark.startswith('launch'):
+        assert len(reason) == 1, reason
     assert wall < 30, f'{wall:.1f} s to give up'
 
 

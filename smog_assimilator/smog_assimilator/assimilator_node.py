@@ -94,10 +94,10 @@ class AssimilatorNode(Node):
         self.background_pub = signed(PollutionMap, topics.BACKGROUND, qos.LATEST)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
         for drone in self.ids:
-            self.create_subscription(Observation, *self.security.guard(
+            qos.subscribe(self, Observation, *self.security.guard(
                 f'/{drone}/{topics.OBSERVATION}', 'observation',
                 lambda m, d=drone: self.on_observation(m, d)), qos.EVENTS)
-            self.create_subscription(DroneStatus, *self.security.guard(
+            qos.subscribe(self, DroneStatus, *self.security.guard(
                 f'/{drone}/{topics.DRONE_STATUS}', 'status',
                 lambda m, d=drone: self.on_status(m, d)), qos.STATUS)
         self.publish_background()

@@ -81,16 +81,16 @@ class ViewsNode(Node):
                                  lambda name=name: self._grid(name)) for name in MAPS}
         self.markers = View(self, MarkerArray, MARKERS_TOPIC, MARKERS_QOS, self._markers)
         for name, topic in MAPS.items():
-            self.create_subscription(PollutionMap, *guard.guard(
+            qos.subscribe(self, PollutionMap, *guard.guard(
                 topic, f'{name} map', lambda m, name=name: self.on_map(name, m)), qos.LATEST_IN)
-        self.create_subscription(EpisodeStart, *guard.guard(
+        qos.subscribe(self, EpisodeStart, *guard.guard(
             topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST_IN)
         self.state_sub = None
         for d in self.ids:
-            self.create_subscription(Waypoint, *guard.guard(
+            qos.subscribe(self, Waypoint, *guard.guard(
                 f'/{d}/{topics.WAYPOINT}', 'waypoint', lambda m, d=d: self.on_waypoint(m, d)),
                 qos.EVENTS)
-            self.create_subscription(Observation, *guard.guard(
+            qos.subscribe(self, Observation, *guard.guard(
                 f'/{d}/{topics.OBSERVATION}', 'observation',
                 lambda m, d=d: self.on_observation(m, d)), qos.EVENTS)
 
@@ -118,7 +118,7 @@ class ViewsNode(Node):
         # `viewers` nodes subscribe it, and this node must not stand in for a recorder the
         # mission waits for. Its latest state (transient_local) still comes.
         if self.state_sub is None:
-            self.state_sub = self.create_subscription(GlobalState, *self.security.guard(
+            self.state_sub = qos.subscribe(self, GlobalState, *self.security.guard(
                 topics.GLOBAL_STATE, 'global state', self.on_state), qos.LATEST_IN)
 
     def on_state(self, msg: GlobalState):

@@ -8,6 +8,7 @@ observations, waypoints and rewards keep a backlog (EVENTS): a learner must see 
 of an episode, even when the next one follows at once (a landed drone answers nothing), and a
 reader that wants only the newest state reads with depth 1.
 """
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -25,3 +26,23 @@ LATEST_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
 STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                     reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
+
+
+def subscribe(node, msg_type, topic: str, callback, profile: QoSProfile, **kwargs):
+    """node.create_subscription, saying once at WARN what QoS to publish with when a publisher
+    it cannot hear appears (one with ROS's default QoS, volatile, on a latched topic: the
+    commonest mismatch; rclpy's own line names the policy but not the cure)."""
+    said = []
+
+    def incompatible(event):
+        if said:
+            return
+        said.append(True)
+        node.get_logger().warning(
+            f'a publisher on {topic} offers QoS this subscription cannot match (its '
+            f'{event.last_policy_kind.name.lower()} policy): nothing it sends is heard. '
+            f'Publish with reliability {profile.reliability.name.lower()}, durability '
+            f'{profile.durability.name.lower()} (smog_common.qos, docs/nodes.md)')
+    return node.create_subscription(
+        msg_type, topic, callback, profile,
+        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible), **kwargs)

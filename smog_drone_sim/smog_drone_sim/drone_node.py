@@ -73,8 +73,8 @@ class DroneNode(Node):
         # and a drone must not stand in for one of them. Serialized (raw): the size is
         # checked before anything is allocated.
         if self.state_sub is None:
-            self.state_sub = self.create_subscription(GlobalState, topics.GLOBAL_STATE,
-                                                      self.on_state, qos.EVENTS, raw=True)
+            self.state_sub = qos.subscribe(self, GlobalState, topics.GLOBAL_STATE,
+                                           self.on_state, qos.EVENTS, raw=True)
 
     def on_state(self, raw: bytes):
         limit = max_message_bytes(self.core.grid.n, 2)

@@ -18,7 +18,7 @@ def wire(node, params, refusals):
     node.resend = Resender(params.resend_s, node.obs_pub.publish)
     node.status_pub = security.publisher(DroneStatus, topics.DRONE_STATUS, qos.STATUS)
     node.diag_pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.STATUS)
-    node.create_subscription(EpisodeStart, *security.guard(
+    qos.subscribe(node, EpisodeStart, *security.guard(
         topics.EPISODE_START, 'episode start', node.on_start), qos.LATEST_IN)
-    node.create_subscription(Waypoint, *security.guard(
+    qos.subscribe(node, Waypoint, *security.guard(
         topics.WAYPOINT, 'waypoint', node.on_waypoint), qos.EVENTS)

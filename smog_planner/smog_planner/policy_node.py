@@ -81,10 +81,10 @@ class PolicyNode(Node):
         if p.resend_s > 0:  # 4 ticks a period: a re-send is at most a quarter period late
             self.create_timer(p.resend_s / 4, lambda: self.resend.tick(time.monotonic()))
         # Serialized (raw): the size is checked before anything is allocated for the content.
-        self.create_subscription(GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS,
-                                 raw=True)
-        self.create_subscription(PollutionMap, topics.BACKGROUND, self.on_background,
-                                 qos.LATEST_IN, raw=True)
+        qos.subscribe(self, GlobalState, topics.GLOBAL_STATE, self.on_state, qos.EVENTS,
+                      raw=True)
+        qos.subscribe(self, PollutionMap, topics.BACKGROUND, self.on_background, qos.LATEST_IN,
+                      raw=True)
         if self.training:
             # torch, its optimisers (torch._dynamo, on first use) and TensorBoard take seconds
             # to load: now, while the fleet gathers, not in the first slot.
@@ -94,9 +94,9 @@ class PolicyNode(Node):
             from .online import SlotPairing
             torch.optim.Adam([torch.zeros(1, requires_grad=True)])
             self.pairing = SlotPairing()
-            self.create_subscription(RewardSplit, *self.security.guard(
+            qos.subscribe(self, RewardSplit, *self.security.guard(
                 topics.REWARDS, 'reward split', self.on_rewards), qos.EVENTS)
-            self.create_subscription(EpisodeStart, *self.security.guard(
+            qos.subscribe(self, EpisodeStart, *self.security.guard(
                 topics.EPISODE_START, 'episode start', self.on_start), qos.LATEST_IN)
             self.status_pub = self.create_publisher(LearnerStatus, topics.LEARNER, qos.STATUS)
         self.get_logger().info(f'{self.drone_id}: policy {self.mode}')
@@ -311,7 +311,7 @@ class PolicyNode(Node):
             m = cfg.mission
             self.features, d = CellFeatures(m.alpha, m.delta, m.v0), a * N_FEATURES
             for k in drone_ids[:i]:
-                self.create_subscription(Waypoint, *self.security.guard(
+                qos.subscribe(self, Waypoint, *self.security.guard(
                     f'/{k}/{topics.WAYPOINT}', 'teammate waypoint',
                     lambda msg, k=k: self.on_pick(msg, k)), qos.EVENTS)
         try:  # a checkpoint for another mission is no state's fault: the node cannot train
