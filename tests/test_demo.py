@@ -180,13 +180,24 @@ def test_a_mission_that_stalls_is_stopped_and_says_where(tmp_path):
     assert not any(line.startswith('Traceback') for line in run.stderr.splitlines())
 
 
-def test_a_node_that_cannot_start_ends_the_mission_with_its_reason(tmp_path):
+@pytest.mark.parametrize('checkpoint', ['missing', 'one_drone'])
+def test_a_checkpoint_that_cannot_fly_the_mission_is_refused_at_once(tmp_path, checkpoint):
+    """A missing file, or one drone's network for the 3-drone team: refused before any node
+    starts, once, naming the file (not a WARN per state until the watchdog)."""
+    path = tmp_path / f'{checkpoint}.pt'
+    if checkpoint == 'one_drone':
+        from smog_planner.c51 import BatchedC51
+        from smog_planner.observation import obs_dim
+        BatchedC51(1, obs_dim(100, 1), 101, seed=0).save(str(path))
     started = time.monotonic()
-    run = _demo(tmp_path / 'fatal', '--mode', 'greedy', '--checkpoint',
-                str(tmp_path / 'no_such.pt'), '--quiet', timeout=120)
+    run = _demo(tmp_path / 'fatal', '--mode', 'greedy', '--checkpoint', str(path), '--quiet',
+                timeout=120)
     assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
-    assert re.search(r"smog demo: error: the mission failed: drone_\d_policy-\d+ failed to "
-                     r"start: \[FATAL\] \[\w+\]: .*no_such\.pt", run.stderr), run.stderr[-2000:]
+    assert re.search(r'smog demo: error: the mission failed: the launch refused it: .*'
+                     + re.escape(str(path)), run.stderr), run.stderr[-2000:]
+    if checkpoint == 'one_drone':
+        assert f'checkpoint {path} holds a team of 1 drone(s) (100 cells); this mission ' \
+               f'flies {N}' in run.stderr
     assert time.monotonic() - started < 60
     assert not (tmp_path / 'fatal' / 'summary.json').exists()
     assert 'Traceback' not in run.stderr

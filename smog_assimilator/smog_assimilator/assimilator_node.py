@@ -143,9 +143,13 @@ class AssimilatorNode(Node):
         self.background_pub.publish(self.background_msg)
 
     # -------------------------------------------------------------------- journal
-    def _journal(self, kind: str, **fields):
+    def _journal(self, kind: str, durable: bool = False, **fields):
+        """A record of what the node decided; durable: on disk (fsync) before the node tells
+        anyone of it, so that a kill at any point leaves a journal the world agrees with."""
         if self.journal is not None and not self.replaying:
             self.journal.write(kind, **fields)
+            if durable:
+                self.journal.sync()
 
     def _publish(self, pub, msg):
         if not self.replaying:
@@ -211,8 +215,8 @@ class AssimilatorNode(Node):
             self.get_logger().info(f'episode {self.core.episode + 1}: scenario {scenario!r}')
         self.pending_begin, self.last_reward = False, None
         plan = self.core.begin_episode(self._now(), nxt.start_cells)
-        self._journal('begin', episode=plan.episode, start=plan.start_cells.tolist(),
-                      evaluation=nxt.evaluation)
+        self._journal('begin', durable=True, episode=plan.episode,
+                      start=plan.start_cells.tolist(), evaluation=nxt.evaluation)
         m = EpisodeStart(episode=plan.episode, drone_ids=list(plan.drone_ids),
                          start_cells=plan.start_cells.tolist(), budgets=plan.budgets.tolist(),
                          evaluation=nxt.evaluation)
@@ -303,9 +307,7 @@ class AssimilatorNode(Node):
             self.close_slot()
 
     def close_slot(self):
-        if self.journal is not None and not self.replaying:
-            self._journal('close', episode=self.core.episode, step=self.core.step)
-            self.journal.sync()  # durable before it is used
+        self._journal('close', durable=True, episode=self.core.episode, step=self.core.step)
         out = self.core.close_slot(self._now())
         r = out.result
         stamp = self._stamp()

@@ -5,7 +5,7 @@
     drone_id: ""                 # "" = the last namespace component
     mode: greedy_variance_per_m  # greedy_variance_per_m (variance reduction per metre, the best on the default mission: docs/results), greedy (C51 from checkpoint), random, lawnmower, greedy_variance, train (online C51 training, online.py)
     checkpoint: ""               # C51 checkpoint file, required by mode greedy
-    n_drones: 0                  # the mission's fleet size: mode greedy refuses at start a checkpoint made for another (0 = not checked)
+    n_drones: 3                  # the mission's fleet size: mode greedy refuses at start a checkpoint made for another (0 = not checked)
     seed: 0                      # the mission seed: joint random choices are drawn from (seed, episode, step)
     epsilon: 0.0                 # exploration of the greedy policy
     alpha: 0.3                   # greedy_variance*: the BLUE model the assimilator uses

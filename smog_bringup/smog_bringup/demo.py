@@ -292,8 +292,9 @@ def fly(args, recording_path: str, described: dict) -> dict:
         seen = recorder.seen
         missing = [e for e in range(args.episodes) if e not in seen.done_steps]
         silent = [t for t in recorder.topics if not counts.get(t)]
-        failed = runner.failures()
+        failed, refused = runner.failures(), runner.refused()
         why = ('; '.join(f'{name} failed to start: {line}' for name, line in failed) if failed
+               else 'the launch refused it: ' + '; '.join(refused) if refused
                else f'the launch runner exited with status {rc}' if rc != 0 else
                f'the runner exited cleanly but the recording lacks the end of episode(s) '
                f'{missing or "?"} (final global state or rewards)')
@@ -326,7 +327,7 @@ def run(args) -> int:
         mission_id = keystore.create(args.keystore, args.drones)
         print(f'{PREFIX} keystore {args.keystore} (mission {mission_id}): every protocol '
               'message is signed and checked', flush=True)
-    elif args.insecure:
+    else:
         print(f'{PREFIX} warning: --insecure: no message is signed or checked',
               file=sys.stderr, flush=True)
     try:   # before flying: a launch file or workspace at fault fails at once

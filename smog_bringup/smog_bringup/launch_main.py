@@ -22,6 +22,7 @@ from smog_bringup import launcher, preflight
 from smog_common import keystore
 
 PARAMS_DIR_ENV = 'SMOG_LAUNCH_PARAMS_DIR'
+ERROR = 'launch: error: '   # the start of each line of what the launch refuses (exit 2)
 DEFAULT_PACKAGE, DEFAULT_FILE = 'smog_bringup', 'mission.launch.yaml'
 
 
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
             print(launcher.format_specs(description.resolve(arguments)))
             return 0
     except launcher.LaunchError as exc:
-        print(f'launch: error: {exc}', file=sys.stderr)
+        print(f'{ERROR}{exc}', file=sys.stderr)
         return 2
     # The nodes' parameter files in one folder per run, removed with it; a supervisor that
     # may have to SIGKILL this process names the folder ($SMOG_LAUNCH_PARAMS_DIR) and removes
@@ -117,12 +118,12 @@ def main(argv=None) -> int:
             arguments = with_keystore(description, arguments, params_dir)
             specs = description.resolve(arguments, params_dir=params_dir)
         except launcher.LaunchError as exc:
-            print(f'launch: error: {exc}', file=sys.stderr)
+            print(f'{ERROR}{exc}', file=sys.stderr)
             return 2
         # The nodes would refuse these one by one at their start: say each once, start none.
         refused = preflight.problems(specs)
         for line in refused:
-            print(f'launch: error: {line}', file=sys.stderr)
+            print(f'{ERROR}{line}', file=sys.stderr)
         if refused:
             return 2
         return launcher.run(specs)

@@ -153,6 +153,12 @@ class MissionRunner:
         """(process, its FATAL line) of each process the launch runner says failed to start."""
         return [(m['name'], m['why']) for m in map(FAILED.search, self.lines) if m]
 
+    def refused(self) -> list[str]:
+        """What the launch runner refused before starting any process (exit status 2: a
+        wrong file or argument, a node's parameters out of range), one line each."""
+        mark = launch_main.ERROR
+        return [line[len(mark):] for line in self.lines if line.startswith(mark)]
+
     def wait(self, timeout: Optional[float] = None, *, stall_s: Optional[float] = None,
              progress: Optional[Progress] = None, grace: float = 30.0) -> int:
         """The runner's exit status, once it has exited and its output is read.

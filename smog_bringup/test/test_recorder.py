@@ -129,10 +129,10 @@ def test_messages_read_back_by_the_mcap_ros2_decoder(tmp_path):
     assert (diag.level, diag.name, [(kv.key, kv.value) for kv in diag.values]) == \
         (1, 'assimilator', [('lost', '0'), ('step', '5')])
 
-    # and back into rclpy messages, equal to what was written (bytes: NaN != NaN)
-    from rclpy.serialization import serialize_message
+    # and back into rclpy messages, equal to what was written: by repr, which shows every
+    # field (NaN != NaN; and not by CDR bytes, whose padding is not always zeroed)
     back = list(read_messages(path))
-    assert serialize_message(back[1][1]) == serialize_message(state)
+    assert repr(back[1][1]) == repr(state)
     assert back[2][1] == obs
     np.testing.assert_array_equal(np.frombuffer(back[0][1].data, np.float32), big_values)
 

@@ -1,5 +1,4 @@
 """A publisher with a QoS the protocol's subscriptions cannot match is named once, with the cure."""
-import os
 import time
 
 import rclpy
@@ -12,9 +11,8 @@ WARNING = 'a publisher on /qos_probe offers QoS this subscription cannot match'
 
 
 def test_a_volatile_publisher_on_a_latched_topic_is_warned_of_once(capfd):
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=1 + (os.getpid() + 50) % 100)
+    context = rclpy.Context()   # the session's domain (conftest.py)
+    rclpy.init(context=context)
     err, heard = '', []
     try:
         node = rclpy.create_node('qos_listener', context=context)

@@ -7,10 +7,6 @@ import time
 
 import pytest
 
-# Before any node starts, so child processes inherit them: no other test session meets these.
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-
 PREFIX = os.environ.get('COLCON_PREFIX_PATH', '').split(':')[0] or 'ros2_ws/install'
 
 

@@ -26,8 +26,8 @@ class PolicyParams:
                       'checkpoint), random, lawnmower, greedy_variance, train (online C51 '
                       'training, online.py)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
-    n_drones: int = param(0, "the mission's fleet size: mode greedy refuses at start a "
-                          'checkpoint made for another (0 = not checked)')
+    n_drones: int = param(_M.n_drones, "the mission's fleet size: mode greedy refuses at "
+                          'start a checkpoint made for another (0 = not checked)')
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
     epsilon: float = param(0.0, 'exploration of the greedy policy')
