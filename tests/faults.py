@@ -94,6 +94,10 @@ DIAG_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
 ASSIMILATOR, DRONE0, POLICY0 = 'assimilator', 'drone drone_0', 'policy drone_0'
+# An insider's forgery is refused for its content, or, whatever its content, as a conflict
+# (after the genuine message of its key: logged as an alarm) or as replayed (signed before a
+# newer genuine message the node has taken): which one depends on the order of arrival.
+INSIDER_TOO = ('conflict', 'replayed')
 
 
 _KEYS = []
@@ -764,7 +768,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             ref = refs[e]
             o = Outcome(case.name, mode, case.topic, f'{case.expect[0]}: '
                         + ('unauthenticated' if mode in FORGERS
-                           else '|'.join(case.expect[1] + ('conflict',))),
+                           else '|'.join(case.expect[1] + INSIDER_TOO)),
                         episode=e, mission_no=mission_no, clean_wall_s=ref.duration_s)
             outcomes.append(o)
             if mission.poll() is not None:
@@ -865,9 +869,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     for (o, t0, line0), t1, line1 in zip(windows, bounds, lines_end):
         case = BY_NAME[o.case]
         node, kinds = case.expect
-        # An insider's forgery that comes after the genuine message of its key is refused as
-        # a conflict (and logged as an alarm), whatever its content.
-        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds + ('conflict',)
+        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds + INSIDER_TOO
         before, after = rec_final.counters(t0), rec_final.counters(t1)
         b, a = before.get(node, {}), after.get(node, {})
         o.deltas = {k: a.get(k, 0) - b.get(k, 0) for k in set(a) | set(b)
