@@ -1,7 +1,8 @@
 """A resolved mission checked before any of its nodes starts: each smog node's parameters as
-its own parameter class takes them (smog_common.params.build), and a policy's checkpoint
-against the fleet. Each problem is said once, with the nodes it concerns, instead of one
-FATAL line per node (three drones with a bad time_scale: one line, not three).
+its own parameter class takes them (smog_common.params.build), and a policy node's policy as
+it would make it (make_policy: a checkpoint is read, and must fit the fleet). Each problem is
+said once, with the nodes it concerns, instead of one FATAL line per node (three drones with
+a bad time_scale: one line, not three).
 
 The nodes check the same on their own (ros2 launch runs them without this), by the same
 classes: this only says it sooner, and once.
@@ -57,25 +58,25 @@ def problems(specs: Iterable) -> list[str]:
     """One line per distinct problem of the resolved processes (launcher ProcessSpecs), naming
     the processes it concerns; [] when every node would start."""
     found: dict[str, list[str]] = {}
-    fits: dict = {}
+    made: dict = {}   # (mode, its arguments) -> why make_policy refused them, '' if it did not
     for spec in specs:
         cls = _spec_class(spec.cmd)
         if cls is None or not spec.node_name:
             continue
         try:
             p = build(cls, node_parameters(spec.cmd, spec.node_name))
-            if getattr(p, 'mode', None) == 'greedy':   # the checkpoint must fit the fleet
-                key = tuple(sorted(p.policy_kwargs().items()))
-                if key not in fits:
-                    fits[key] = _fits(p)
-                if fits[key]:
-                    raise ValueError(fits[key])
+            if hasattr(p, 'policy_kwargs') and p.mode != 'train':   # a policy node
+                key = (p.mode, tuple(sorted(p.policy_kwargs().items())))
+                if key not in made:
+                    made[key] = _refusal(p)
+                if made[key]:
+                    raise ValueError(made[key])
         except (ValueError, OSError) as e:
             found.setdefault(str(e), []).append(spec.name)
     return [f'{why} ({", ".join(names)})' for why, names in found.items()]
 
 
-def _fits(p) -> str:
+def _refusal(p) -> str:
     from smog_planner.policies import make_policy  # torch only for a learned policy
     try:
         make_policy(p.mode, **p.policy_kwargs())

@@ -57,14 +57,11 @@ class PolicyParams:
                            'bigger message is refused unread); then the grid bounds them')
 
     def __post_init__(self):
+        # (A policy's own arguments, the checkpoint's fit included, are make_policy's to judge.)
         if self.mode not in MODES:
             raise ValueError(f'mode {self.mode!r} is no mode: use one of {", ".join(MODES)}')
-        if self.mode == 'greedy' and not self.checkpoint:
-            raise ValueError("mode greedy (learned C51) needs checkpoint=<path>")
         require(self, at_least_0=('seed', 'resend_s', 'checkpoint_every', 'n_drones'),
                 above_0=('threads', 'max_cells'))
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(f'epsilon must be in [0, 1], got {self.epsilon!r}')
         self.mission(1)   # the mission's own ranges: alpha, delta, the budget, ...
 
     def mission(self, n_drones: int) -> MissionConfig:
