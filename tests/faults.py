@@ -80,6 +80,10 @@ BUDGET = 400.0        # m per drone: 4-7 slots per episode
 TIME_SCALE = 0.02     # a 50 m move + hover is 0.3 s: a forged reading beats the real one
 SEED = 1
 SILENCE_S = 3.0
+# No new global state for this long is a stall: a clean slot takes well under 1 s, a lost
+# drone is marked after SILENCE_S. Deadlines count from progress, not from the start of a
+# wait, so a loaded machine is slower, never failed.
+PATIENCE_S = 2 * SILENCE_S + 15.0
 GRID = Grid(10, 10, 50.0)   # the default scenario's
 CELLS = GRID.n
 
@@ -751,6 +755,9 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     outcomes, windows = [], []     # windows: (outcome, t_inject, line index)
     pids = []
     aborted = False
+
+    def moving():   # the mission's progress: the distinct global states seen
+        return len(rec.get(GS))
     try:
         try:
             rec.wait_for(lambda r: any(s.step >= 1 for s in r.states(0)), 120,
@@ -778,7 +785,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             # Arm: the episode has begun; the forger matches its subscribers now.
             try:
                 rec.wait_for(lambda r, e=e: any(s.episode >= e for s in r.states()),
-                             3 * ref.duration_s + 10, f'episode {e}')
+                             PATIENCE_S, f'episode {e}', moving)
             except AssertionError as exc:
                 o.fail(f'stalled before the case: {exc}')
                 aborted = True
@@ -786,9 +793,9 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             forger.open(mode, case.topic, _type_of(case.topic))
             trigger = _trigger(rec, case, e)
             try:
-                rec.wait_for(lambda r, trigger=trigger: trigger() is not None,
-                             3 * ref.duration_s + 10,
-                             f'the trigger of {case.name} (episode {e} step {case.step})')
+                rec.wait_for(lambda r, trigger=trigger: trigger() is not None, PATIENCE_S,
+                             f'the trigger of {case.name} (episode {e} step {case.step})',
+                             moving)
             except AssertionError as exc:
                 o.fail(f'never triggered: {exc}')
                 aborted = True
@@ -811,9 +818,9 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
             try:
                 rec.wait_for(lambda r, e=e: any(f']: episode {e} done' in line
                                                 for line in list(mission.lines)),
-                             3 * ref.duration_s + 2 * SILENCE_S + 5, f'the end of episode {e}')
-                rec.wait_for(lambda r: any(s.done for s in own()), 5 + 3 * ref.duration_s,
-                             f'the final state of episode {e}')
+                             PATIENCE_S, f'the end of episode {e}', moving)
+                rec.wait_for(lambda r: any(s.done for s in own()), PATIENCE_S,
+                             f'the final state of episode {e}', moving)
                 o.finished = True
             except AssertionError:
                 o.fail(f'episode {e} did not finish (stalled at step '

@@ -77,13 +77,20 @@ class Observer:
         with self.lock:
             return list(self.log[topic])
 
-    def wait_for(self, predicate, timeout, what):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self):
-                return
+    def wait_for(self, predicate, timeout, what, progress=None):
+        """Until predicate(self); AssertionError after `timeout` s, counted from the last
+        change of progress() when given (e.g. how many states were seen: a loaded machine
+        is slower, not stalled), else from now."""
+        last, mark = time.monotonic(), progress() if progress else None
+        while not predicate(self):
+            now = time.monotonic()
+            if progress is not None and progress() != mark:
+                last, mark = now, progress()
+            if now - last > timeout:
+                raise AssertionError(f'timed out after {timeout} s '
+                                     f'{"without progress " if progress else ""}waiting for '
+                                     f'{what}')
             time.sleep(0.05)
-        raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
     def close(self):
         self.executor.shutdown()
