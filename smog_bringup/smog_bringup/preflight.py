@@ -1,8 +1,9 @@
 """A resolved mission checked before any of its nodes starts: each smog node's parameters as
-its own parameter class takes them (smog_common.params.build), and a policy node's policy as
-it would make it (make_policy: a checkpoint is read, and must fit the fleet). Each problem is
-said once, with the nodes it concerns, instead of one FATAL line per node (three drones with
-a bad time_scale: one line, not three).
+its own parameter class takes them (smog_common.params.build), its keys in the mission
+keystore when secured (secure.keys_of), and a policy node's policy as it would make it
+(make_policy: a checkpoint is read, and must fit the fleet). Each problem is said once, with
+the nodes it concerns, instead of one FATAL line per node (three drones with a bad
+time_scale: one line, not three).
 
 The nodes check the same on their own (ros2 launch runs them without this), by the same
 classes: this only says it sooner, and once.
@@ -16,6 +17,7 @@ from collections.abc import Iterable
 import yaml
 
 from smog_common.params import build
+from smog_common.secure import keys_of, keystore_root
 
 # (package, executable) -> the parameter class its node declares.
 PARAMS = {
@@ -65,6 +67,8 @@ def problems(specs: Iterable) -> list[str]:
             continue
         try:
             p = build(cls, node_parameters(spec.cmd, spec.node_name))
+            if p.security:   # a keystore's own problem is one line for all its nodes
+                keys_of(spec.node_name, keystore_root(p.keystore))
             if hasattr(p, 'policy_kwargs') and p.mode != 'train':   # a policy node
                 key = (p.mode, tuple(sorted(p.policy_kwargs().items())))
                 if key not in made:

@@ -55,3 +55,15 @@ def test_the_launch_refuses_before_starting_any_node(capsys):
     assert launch_main.main(['security:=false', 'time_scale:=-1']) == 2
     err = capsys.readouterr().err
     assert err.count('time_scale must be >= 0') == 1 and '[INFO]' not in err
+
+
+def test_a_keystore_problem_is_one_line_for_every_node(tmp_path):
+    found = preflight.problems(LaunchDescription.from_file(
+        MISSION, ['n_drones:=2', f'keystore:={tmp_path}/no_keys'], params_dir=str(tmp_path)))
+    assert len(found) == 1 and f'{tmp_path}/no_keys' in found[0], found
+    assert found[0].endswith('(assimilator-1, views-2, drone_0_sim-3, drone_0_policy-4, '
+                             'drone_1_sim-5, drone_1_policy-6)'), found
+    from smog_common import keystore
+    keystore.create(str(tmp_path / 'keys'), 2)
+    assert preflight.problems(LaunchDescription.from_file(
+        MISSION, ['n_drones:=2', f'keystore:={tmp_path}/keys'], params_dir=str(tmp_path))) == []

@@ -38,21 +38,15 @@ class Security:
                 'security is off: this node signs nothing and takes any message, so any node '
                 'on the network can stall or steer the mission (docs/security.md)')
             return
-        root = keystore or os.environ.get(KEYSTORE_ENV, '')
-        if not root:
-            raise KeystoreError(f'security is on and no keystore is given (parameter keystore, '
-                                f'or ${KEYSTORE_ENV}): make one with python -m '
-                                'smog_common.keystore create DIR --drones N, or set '
-                                'security:=false')
+        root = keystore_root(keystore)
         try:
-            trust = load_trust(root)
-            self.verifier = Verifier(trust)
-            if trust.topics.get(self.identity):   # a listener needs no key
-                self.signer = Signer(self.identity, trust.mission,
-                                     load_private_key(root, self.identity, trust))
+            trust, key = keys_of(self.identity, root)
         except KeystoreError as e:
             raise KeystoreError(f'security is on but keystore {root!r} is not usable for '
                                 f'{self.identity}: {e}') from None
+        self.verifier = Verifier(trust)
+        if key is not None:
+            self.signer = Signer(self.identity, trust.mission, key)
 
     def name(self, topic: str) -> str:
         """The topic's name in the mission (namespace expanded, no remapping): what a signature
@@ -107,6 +101,25 @@ class Security:
             self.refusals.refuse(v.kind, f'{what} on {topic}', f'{v.reason} (further ones from '
                                  'this source are counted, not logged)')
         return False
+
+
+def keystore_root(keystore: str) -> str:
+    """The keystore a secured node uses: its parameter, else $SMOG_KEYSTORE."""
+    root = keystore or os.environ.get(KEYSTORE_ENV, '')
+    if not root:
+        raise KeystoreError(f'security is on and no keystore is given (parameter keystore, '
+                            f'or ${KEYSTORE_ENV}): make one with python -m '
+                            'smog_common.keystore create DIR --drones N, or set '
+                            'security:=false')
+    return root
+
+
+def keys_of(identity: str, root: str):
+    """(trust, private key, or None for a listener) of node `identity` in keystore `root`;
+    KeystoreError naming the file and what is wrong with it."""
+    trust = load_trust(root)
+    speaks = bool(trust.topics.get(identity))
+    return trust, load_private_key(root, identity, trust) if speaks else None
 
 
 class SignedPublisher:
