@@ -104,6 +104,14 @@ ASSIMILATOR, DRONE0, POLICY0 = 'assimilator', 'drone drone_0', 'policy drone_0'
 INSIDER_TOO = ('conflict', 'replayed')
 
 
+def refusals_expected(case, mode: str) -> tuple:
+    """The refusal kinds that count for a case in a mode: a forger's message proves nothing
+    (unauthenticated), unless it is refused unread for its size, before its proof is read."""
+    if mode in FORGERS:
+        return ('unauthenticated',) + tuple(k for k in case.expect[1] if k == 'oversize')
+    return case.expect[1] + INSIDER_TOO
+
+
 _KEYS = []
 
 
@@ -773,9 +781,8 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
         pids = mission.children()
         for case, mode, e in plan:
             ref = refs[e]
-            o = Outcome(case.name, mode, case.topic, f'{case.expect[0]}: '
-                        + ('unauthenticated' if mode in FORGERS
-                           else '|'.join(case.expect[1] + INSIDER_TOO)),
+            o = Outcome(case.name, mode, case.topic,
+                        f'{case.expect[0]}: ' + '|'.join(refusals_expected(case, mode)),
                         episode=e, mission_no=mission_no, clean_wall_s=ref.duration_s)
             outcomes.append(o)
             if mission.poll() is not None:
@@ -875,8 +882,7 @@ def _run_mission(plan, reference: Reference, mission_no: int, log) -> list:
     lines_end = [w[2] for w in windows[1:]] + [len(mission.lines)]
     for (o, t0, line0), t1, line1 in zip(windows, bounds, lines_end):
         case = BY_NAME[o.case]
-        node, kinds = case.expect
-        kinds = ('unauthenticated',) if o.mode in FORGERS else kinds + INSIDER_TOO
+        node, kinds = case.expect[0], refusals_expected(case, o.mode)
         before, after = rec_final.counters(t0), rec_final.counters(t1)
         b, a = before.get(node, {}), after.get(node, {})
         o.deltas = {k: a.get(k, 0) - b.get(k, 0) for k in set(a) | set(b)

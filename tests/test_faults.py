@@ -79,7 +79,7 @@ def outcome(case, mode):
         try:
             ref = reference(config, episodes_needed(len(pairs)))
             _outcomes[config] = {(o.case, o.mode): o for o in run_cases(pairs, ref)}
-        except Exception as exc:
+        except BaseException as exc:   # pytest-timeout's too: not played twice
             _outcomes[config] = exc
             raise
         for o in _outcomes[config].values():
@@ -90,6 +90,8 @@ def outcome(case, mode):
     return got[(case.name, mode)]
 
 
+# The first case of a configuration plays them all: the full table takes half an hour.
+@pytest.mark.timeout(3 * 3600 if FULL else 900)
 @pytest.mark.parametrize('case,mode', PAIRS, ids=[f'{c.name}-{m}' for c, m in PAIRS])
 def test_bad_input_is_refused_and_changes_nothing(case, mode):
     o = outcome(case, mode)
