@@ -52,9 +52,9 @@ class Observer:
                 self._subscribe(topic, kind, profile)
         # The global state last, once the rest have publishers: episode 0 waits for it.
         gate = [t for t in watched if t[0] == GLOBAL_STATE]
-        if gate:
-            after_publishers(self.node, [t for t, _, _ in watched if t != GLOBAL_STATE],
-                             lambda: self._subscribe(*gate[0]), timeout_s=120)
+        self.opening = after_publishers(
+            self.node, [t for t, _, _ in watched if t != GLOBAL_STATE],
+            lambda: self._subscribe(*gate[0]), timeout_s=120) if gate else None
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -93,6 +93,8 @@ class Observer:
             time.sleep(0.05)
 
     def close(self):
+        if self.opening is not None:
+            self.opening.cancel()
         self.executor.shutdown()
         self.thread.join(10)
         self.node.destroy_node()

@@ -212,6 +212,7 @@ class MissionRecorder:
         self.executor.add_node(self.node)
         self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
         self.spinner.start()
+        self.opening = None   # the gate's thread (open_gate)
 
     def open_gate(self, timeout_s: float = 60.0):
         """Subscribe the global state once every other topic has a publisher (or after
@@ -221,9 +222,9 @@ class MissionRecorder:
         def warn(missing):
             print(f'{PREFIX} warning: recording without publishers on {missing}',
                   file=sys.stderr, flush=True)
-        after_publishers(self.node, [t for t in self.topics if t != self.gate[0]],
-                         lambda: self.node.record(*self.gate), timeout_s=timeout_s,
-                         on_timeout=warn)
+        self.opening = after_publishers(self.node, [t for t in self.topics if t != self.gate[0]],
+                                        lambda: self.node.record(*self.gate),
+                                        timeout_s=timeout_s, on_timeout=warn)
 
     def drain(self, episodes: int, timeout: float = 10.0):
         # The recorder may still be draining its queues when the nodes are gone.
@@ -234,6 +235,8 @@ class MissionRecorder:
 
     def stop(self) -> dict:
         """Stop recording; the message count per topic."""
+        if self.opening is not None:
+            self.opening.cancel()
         self.executor.shutdown()
         self.spinner.join(timeout=10)
         return dict(self.node.recording.counts)

@@ -360,23 +360,33 @@ def after_publishers(node, topics: Iterable[str], then: Callable[[], None], *,
                      timeout_s: float = 60.0, settle_s: float = 0.2,
                      on_timeout: Optional[Callable[[list], None]] = None) -> threading.Thread:
     """Call then() on a thread once every topic has a publisher seen by node (or after
-    timeout_s, calling on_timeout(missing) first).
+    timeout_s, calling on_timeout(missing) first). The thread's `cancel()` ends it, at once,
+    before the node goes (a mission refused at its launch ends before its publishers appear).
 
     The mission's first episode starts when the global state has its `viewers` subscribers,
     and at full speed lasts a tenth of a second: a watcher subscribes the global state last,
     through this, so that its other subscriptions have met their publishers. settle_s more
     lets the publishers' side of discovery catch up with ours."""
+    cancelled = threading.Event()
+
     def wait():
         waiting = list(topics)
         deadline = time.monotonic() + timeout_s
-        while waiting and time.monotonic() < deadline:
+        while waiting and time.monotonic() < deadline and not cancelled.is_set():
             waiting = [t for t in waiting if not node.count_publishers(t)]
-            time.sleep(0.05)
+            cancelled.wait(0.05)
+        if cancelled.is_set():
+            return
         if waiting and on_timeout is not None:
             on_timeout(waiting)
-        time.sleep(settle_s)
-        then()
+        if not cancelled.wait(settle_s):
+            then()
     thread = threading.Thread(target=wait, daemon=True)
+
+    def cancel():
+        cancelled.set()
+        thread.join()
+    thread.cancel = cancel
     thread.start()
     return thread
 
