@@ -3,16 +3,8 @@ the installed YAML configs of smog_bringup and the parameter tables of docs/node
 
     python tools/gen_params.py [--write]     (make params)
 """
+from smog_bringup.preflight import PARAMS as SPECS  # the nodes' parameter classes
 from smog_common.params import entries
-
-# The nodes' parameter classes, by (package, node).
-SPECS = {
-    ('smog_assimilator', 'assimilator'): 'smog_assimilator.params:AssimilatorParams',
-    ('smog_drone_sim', 'drone'): 'smog_drone_sim.params:DroneParams',
-    ('smog_planner', 'policy'): 'smog_planner.params:PolicyParams',
-    ('smog_drone_sim', 'mavlink_bridge'): 'smog_drone_sim.params:BridgeParams',
-    ('smog_bringup', 'views'): 'smog_bringup.views:ViewsParams',
-}
 
 
 def _resolve(ref: str):

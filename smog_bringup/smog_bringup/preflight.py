@@ -19,12 +19,13 @@ import yaml
 from smog_common.params import build
 from smog_common.secure import keys_of, keystore_root
 
-# (package, executable) -> the parameter class its node declares.
+# (package, executable) -> the parameter class its node declares (also what make params
+# generates the configs and docs tables from: tools/gen_params.py).
 PARAMS = {
     ('smog_assimilator', 'assimilator'): 'smog_assimilator.params:AssimilatorParams',
     ('smog_drone_sim', 'drone'): 'smog_drone_sim.params:DroneParams',
-    ('smog_drone_sim', 'mavlink_bridge'): 'smog_drone_sim.params:BridgeParams',
     ('smog_planner', 'policy'): 'smog_planner.params:PolicyParams',
+    ('smog_drone_sim', 'mavlink_bridge'): 'smog_drone_sim.params:BridgeParams',
     ('smog_bringup', 'views'): 'smog_bringup.views:ViewsParams',
 }
 
