@@ -18,6 +18,6 @@ setup(
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
     entry_points={'console_scripts': [
-        'assimilator = smog_assimilator.assimilator_node:main',
+        'assimilator = smog_assimilator.executables:assimilator',
     ]},
 )

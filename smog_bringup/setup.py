@@ -22,6 +22,6 @@ setup(
     license='Apache-2.0',
     entry_points={'console_scripts': [
         'launch = smog_bringup.launch_main:main',
-        'views = smog_bringup.views_node:main',
+        'views = smog_bringup.executables:views',
     ]},
 )

@@ -23,8 +23,8 @@ setup(
         'smog.fields': ['sim = smog_drone_sim.scenario:mission_fields'],
         'console_scripts': [
         'scenario_stats = smog_drone_sim.scenario_stats:main',
-        'drone = smog_drone_sim.drone_node:main',
-        'mavlink_bridge = smog_drone_sim.mavlink_bridge_node:main',
+        'drone = smog_drone_sim.executables:drone',
+        'mavlink_bridge = smog_drone_sim.executables:mavlink_bridge',
         'sitl = smog_drone_sim.sitl:main',
     ]},
 )

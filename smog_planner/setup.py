@@ -19,6 +19,6 @@ setup(
     description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
     license='Apache-2.0',
     entry_points={'console_scripts': [
-        'policy = smog_planner.policy_node:main',
+        'policy = smog_planner.executables:policy',
     ]},
 )

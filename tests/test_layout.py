@@ -52,3 +52,13 @@ def test_science_never_imports_rclpy():
             if any(m == 'rclpy' or m.startswith('rclpy.') for m in mods):
                 wrong.append(str(path.relative_to(ROOT)))
     assert not wrong, f'science modules importing rclpy: {wrong}'
+
+
+def test_node_executables_start_through_the_light_entry():
+    """A node's console script imports only smog_common.entry before it can stop quietly."""
+    wrong = []
+    for package in sorted(OURS):
+        for line in (ROOT / package / 'setup.py').read_text().splitlines():
+            if '_node:' in line:
+                wrong.append(f'{package}/setup.py: {line.strip()}')
+    assert not wrong, f'node executables that bypass smog_common.entry: {wrong}'

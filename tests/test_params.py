@@ -39,7 +39,8 @@ def _launch_defaults():
 
 
 @pytest.mark.parametrize('name', ['n_drones', 'episodes', 'seed', 'silence_s', 'alpha', 'delta',
-                                  'time_scale', 'mode', 'checkpoint'])
+                                  'time_scale', 'mode', 'checkpoint', 'horizon',
+                                  'candidates'])
 def test_launch_argument_defaults_are_the_nodes(name):
     gen = _gen_params()
     defaults = [getattr(gen._resolve(ref)(), name) for ref in gen.SPECS.values()

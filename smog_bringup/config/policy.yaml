@@ -3,7 +3,7 @@
 /**:
   ros__parameters:
     drone_id: ""                 # "" = the last namespace component
-    mode: greedy_variance_per_m  # greedy_variance_per_m (variance reduction per metre, the best on the default mission: docs/results), greedy (C51 from checkpoint), random, lawnmower, greedy_variance, train (online C51 training, online.py)
+    mode: greedy_variance_per_m  # greedy_variance_per_m (variance reduction per metre, the best on the default mission: docs/results), rollout_variance (greedy per metre looking ahead, rollout.py), greedy (C51 from checkpoint), random, lawnmower, greedy_variance, train (online C51 training, online.py)
     checkpoint: ""               # C51 checkpoint file, required by mode greedy
     n_drones: 3                  # the mission's fleet size: mode greedy refuses at start a checkpoint made for another (0 = not checked)
     seed: 0                      # the mission seed: joint random choices are drawn from (seed, episode, step)
@@ -11,6 +11,8 @@
     alpha: 0.3                   # greedy_variance*: the BLUE model the assimilator uses
     delta: 0.014                 # greedy_variance*: correlation decay, 1/m
     v0: 0.0                      # greedy_variance*: observation-error variance, ppm^2
+    horizon: 10                  # rollout_variance: slots each simulated future lasts, this one included (0 = until every budget is spent)
+    candidates: 16               # rollout_variance: a drone's moves scored by rollout, its best by greedy per metre's score (0 = every legal move)
     device: cpu                  # cpu or cuda
     preset: quick                # train: the C51 settings of this offline-trainer preset (quick, paper, cells, cells_quick: drones choose in turn, from their teammates' waypoints)
     run_dir: ""                  # train: checkpoints go to <run_dir>/<drone_id>/, TensorBoard scalars to <run_dir>/tb/<drone_id>; a restarted node resumes there

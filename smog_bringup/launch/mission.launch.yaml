@@ -20,7 +20,7 @@ launch:
 - arg:
     name: mode
     default: greedy_variance_per_m
-    description: 'Policy of every drone: greedy_variance_per_m (variance reduction per metre flown; the best on the default mission, docs/results), greedy_variance, random, lawnmower, greedy (C51, needs checkpoint), or train (online C51 training)'
+    description: 'Policy of every drone: greedy_variance_per_m (variance reduction per metre flown; the best on the default mission, docs/results), rollout_variance (greedy per metre looking ahead), greedy_variance, random, lawnmower, greedy (C51, needs checkpoint), or train (online C51 training)'
 - arg:
     name: checkpoint
     default: ''
@@ -57,6 +57,14 @@ launch:
     name: delta
     default: '0.014'
     description: Background-error correlation decay per metre, for the assimilator and greedy_variance
+- arg:
+    name: horizon
+    default: '10'
+    description: 'rollout_variance: slots each simulated future lasts, this one included (0 = until every budget is spent)'
+- arg:
+    name: candidates
+    default: '16'
+    description: 'rollout_variance: moves per drone scored by rollout, the best by greedy per metre (0 = all)'
 - arg:
     name: viewers
     default: '0'
@@ -255,6 +263,8 @@ launch:
         - {name: mode, value: "'$(var mode)'"}
         - {name: alpha, value: "$(eval 'float($(var alpha))')"}
         - {name: delta, value: "$(eval 'float($(var delta))')"}
+        - {name: horizon, value: $(var horizon)}
+        - {name: candidates, value: $(var candidates)}
         - {name: checkpoint, value: "'$(var checkpoint)'"}
         - {name: n_drones, value: $(var n_drones)}
         - {name: seed, value: $(var seed)}

@@ -417,7 +417,7 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'security': True, 'keystore': ''}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
                                 'checkpoint': '123', 'n_drones': 2, 'seed': 7, 'alpha': 0.3,
-                                'delta': 0.014,
+                                'delta': 0.014, 'horizon': 10, 'candidates': 16,
                                 'budget': 2000.0, 'preset': 'quick', 'scheme': 'difference',
                                 'run_dir': '',
                                 'checkpoint_every': 1000, 'init_checkpoint': '',
@@ -431,7 +431,8 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
         'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
-        'slot_timeout_s', 'journal', 'alpha', 'delta', 'viewers', 'vehicle', 'budget',
+        'slot_timeout_s', 'journal', 'alpha', 'delta', 'horizon', 'candidates', 'viewers',
+        'vehicle', 'budget',
         'sitl_binary', 'sitl_speedup',
         'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
         'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'scheme',

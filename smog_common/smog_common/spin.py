@@ -34,10 +34,10 @@ def run(node_class, args=None) -> None:
     faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
     # Until the node is built, Ctrl-C interrupts whatever it waits for.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     stop = threading.Event()
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = node_class()
         except (ValueError, OSError, ParameterException) as e:  # bad parameters or files

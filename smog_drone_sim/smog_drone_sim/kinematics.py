@@ -23,7 +23,7 @@ import numpy as np
 
 from smog_common.grid import Grid
 
-__all__ = ['LAND', 'Fleet', 'StepResult', 'flight_position']
+__all__ = ['LAND', 'Fleet', 'StepResult', 'flight_position', 'legal_moves']
 
 LAND = -1  # target sentinel: land now (the paper's dummy action)
 
@@ -54,6 +54,17 @@ class StepResult:
 
 def _affordable(cost, budget):
     return cost <= budget + _PAY_RTOL * np.maximum(1.0, budget)
+
+
+def legal_moves(costs, budgets, landed) -> np.ndarray:
+    """(..., n) bool: the budget rule over any leading shape (a fleet's drones, or the drones
+    of many simulated futures at once). costs (..., n) metres from each drone's cell; budgets,
+    landed (...): affordable cells other than the current one, none once landed."""
+    costs = np.asarray(costs)
+    # A cell's only zero-cost cell is itself: grid cells have distinct centres.
+    mask = _affordable(costs, np.asarray(budgets)[..., None]) & (costs > 0)
+    mask &= ~np.asarray(landed)[..., None]
+    return mask
 
 
 class Fleet:
@@ -122,11 +133,7 @@ class Fleet:
 
     def legal_moves(self) -> np.ndarray:
         """(N, n) bool: affordable cells other than the current one; all False once landed."""
-        c = self.costs()
-        mask = _affordable(c, self.budgets[:, None])
-        mask[np.arange(self.n_drones), self.cells] = False
-        mask[self.landed] = False
-        return mask
+        return legal_moves(self.costs(), self.budgets, self.landed)
 
     def must_land(self) -> np.ndarray:
         """(N,) bool: flying drones whose budget cannot pay any move (only LAND is left)."""

@@ -48,7 +48,10 @@ class Sensor:
         return float(y) if np.ndim(y) == 0 else np.array(y)
 
 
-def drone_sensor_seeds(seed: int, n_drones: int, episode: int = 0) -> list:
+def drone_sensor_seeds(seed: int, n_drones: int, episode: int = 0, stream=None) -> list:
     """One independent noise stream per drone and episode of a mission: drone i of the
-    in-process env and the node flying drone i draw the same numbers."""
-    return np.random.SeedSequence([seed, 0x5E05, episode]).spawn(n_drones)
+    in-process env and the node flying drone i draw the same numbers. stream: the seed the
+    episodes count from (the env's last reset seed; a mission over ROS counts from its own
+    seed, the default), so episodes reset with seeds of their own draw noise of their own."""
+    stream = seed if stream is None else stream
+    return np.random.SeedSequence([seed, 0x5E05, stream, episode]).spawn(n_drones)

@@ -63,6 +63,7 @@ class SmogParallelEnv(ParallelEnv):
             'action_mask': spaces.Box(0, 1, (self.n_actions,), np.int8)})
         self._act_space = spaces.Discrete(self.n_actions)
         self._np_random, _ = seeding.np_random(None)
+        self._stream = self.config.seed
         self.episode = -1
 
     def observation_space(self, agent):
@@ -82,7 +83,9 @@ class SmogParallelEnv(ParallelEnv):
     def reset(self, seed=None, options=None):
         if seed is not None:
             self._np_random, _ = seeding.np_random(seed)
-        # Episodes count from a seeded reset, as the assimilator's do from its start.
+            self._stream = seed
+        # Episodes count from a seeded reset, as the assimilator's do from its start (and
+        # from the mission seed, as its drones' noise does, until a reset is seeded).
         self.episode = 0 if seed is not None else self.episode + 1
         options = options or {}
         if 'scenario' in options:
@@ -96,7 +99,8 @@ class SmogParallelEnv(ParallelEnv):
         else:
             start = random_start_cells(self._np_random, self.grid.n, self.config.n_drones)
         self.fleet.reset(start)
-        seeds = drone_sensor_seeds(self.config.seed, self.config.n_drones, self.episode)
+        seeds = drone_sensor_seeds(self.config.seed, self.config.n_drones, self.episode,
+                                   self._stream)
         self.sensors = [Sensor(self.scenario.truth, self.config.sensor_noise, s) for s in seeds]
         self.assimilation.reset()
         self.agents = list(self.possible_agents)

@@ -6,6 +6,8 @@
     python -m smog_planner.experiments hard    --preset quick  # tight budgets, noisy sensor,
                                                                # training vs held-out plumes
     python -m smog_planner.experiments ablations --preset quick  # what makes DA-IQL-Cells
+    python -m smog_planner.experiments planners --preset quick  # the planners, paired, on
+                                                  # missions that do not saturate
     python -m smog_planner.experiments shipped --preset quick  # the committed checkpoint
     ... --preset paper (the paper's protocol: 1e5 steps, 5 runs)   --out DIR
     ... --workers N (local processes)  |  --ray ADDRESS (a Ray cluster; 'local' starts one)
@@ -24,13 +26,19 @@ The protocol, where the paper leaves it open:
 * Plume sets: 'fft07' (the paper's map) or, for a family setting, episode j of seed s flies
   training plume (s E + j) mod 200 and held-out plume (s E + j) mod 50 (family.py),
   reported separately. Learned methods train on the training plumes only.
-* Metrics per episode: MAE(x_a) / MAE(x_b) (`ratio`), and MAE(x_a), MAE(x_b) in ppm.
+* Metrics per episode: MAE(x_a) / MAE(x_b) (`ratio`), and MAE(x_a), MAE(x_b) in ppm, and
+  the planner's decision time per slot (the whole team's, ms, on the machine that ran it).
+* Paired: every method flies the same episodes (plume, start cells, sensor noise: each
+  episode's reset seed draws its own), so paired.csv gives, over all episodes of all seeds,
+  the mean difference of the ratio to REFERENCE with its 95 % t-CI and the share of
+  episodes won: the comparison that resolves 0.01 (`planners`: 100+ episodes per cell).
 * Sensor noise: NOISE_PPM = 1.0 ppm, the 1-sigma reading of a portable photoionization
   detector whose datasheet accuracy is "+-2 ppm or 10 % of reading" (RAE Systems MiniRAE
   3000, 0-2000 ppm isobutylene-equivalent, taken as 2 sigma); BLUE's v0 is its square. The
   paper's case is noiseless (v0 = 0).
 * Methods: the paper's (DA/GT x Diff/Equal, random) with its C51 (Table I) and our
-  planners (lawnmower, greedy_variance, greedy_variance_per_m), plus DA-IQL-DiffBounded, the
+  planners (lawnmower, greedy_variance, greedy_variance_per_m, rollout_variance: the last
+  looking ahead, rollout.py), plus DA-IQL-DiffBounded, the
   bounded reading of eq. 6 (credit.difference_contributions), and the improved learner
   DA-IQL-Cells (features.py, train_config.CELLS_C51) with its ablations (`ablations`):
   the literal eq. 6, no reward normalisation, no training (the initial network on the
@@ -138,7 +146,8 @@ class Preset:
     minutes for all commands (named in every output); paper: the paper's protocol (1e5
     steps, 5 runs, Table I C51). seeds: replicates, claim_seeds: of the commands behind the
     improved learner's claim (hard, ablations); steps: training steps of the paper's
-    learners; cells_steps: of DA-IQL-Cells and its ablations, which converge in about 1e4."""
+    learners; cells_steps: of DA-IQL-Cells and its ablations, which converge in about 1e4;
+    bench_episodes: evaluation episodes per seed of BENCH_COMMANDS (paired over 100+)."""
 
     name: str
     seeds: int
@@ -148,6 +157,7 @@ class Preset:
     eval_episodes: int
     eval_every: int             # curves only
     c51: dict
+    bench_episodes: int
 
     def replace(self, **changes) -> Preset:
         return dataclasses.replace(self, **changes)
@@ -157,11 +167,12 @@ PRESETS = {
     'quick': Preset('quick', seeds=2, claim_seeds=3, steps=1500, cells_steps=6000,
                     eval_episodes=8, eval_every=250,
                     c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
-                             lr=1e-4)),
+                             lr=1e-4), bench_episodes=60),
     'paper': Preset('paper', seeds=5, claim_seeds=5, steps=100_000, cells_steps=30_000,
-                    eval_episodes=10, eval_every=1000, c51={}),
+                    eval_episodes=10, eval_every=1000, c51={}, bench_episodes=100),
 }
 CLAIM_COMMANDS = ('hard', 'ablations')
+BENCH_COMMANDS = ('planners',)
 
 
 def _table_settings() -> list[Setting]:
@@ -177,12 +188,21 @@ def _hard_settings() -> list[Setting]:
                     plumes='family') for n in (2, 3) for b in (500, 1000)]
 
 
+def _bench_settings() -> list[Setting]:
+    # Budgets at which greedy per metre still leaves 10-25 % of the error (at 3 x 2000 m,
+    # the default mission, every decent planner is below 0.03: a saturated benchmark).
+    return ([Setting(f'hard-{n}x500-noise', n_drones=n, budget=500.0, noise=NOISE_PPM,
+                     plumes='family') for n in (3, 2)]
+            + [Setting(f'paper-3x{b}', budget=float(b)) for b in (500, 700)])
+
+
 COMMANDS = {
     # command: (settings, methods)
     'table': (_table_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-DiffBounded',
                                                            'DA-IQL-Cells')),
     'budgets': (_budget_settings, PLANNERS + PAPER_METHODS),
     'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
+    'planners': (_bench_settings, PLANNERS + ('rollout_variance',)),
     'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
     'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
@@ -210,8 +230,8 @@ def _episodes(setting: Setting, seed: int, count: int):
 def evaluate_policy(policy, setting: Setting, seed: int, count: int) -> dict[str, Any]:
     """{plume set: {ratio, mae_a, mae_b: lists over the block's episodes}}."""
     env = SmogParallelEnv(setting.mission())
-    res: dict[str, dict[str, list]] = {p: {'ratio': [], 'mae_a': [], 'mae_b': []}
-                                        for p in setting.plume_sets}
+    res: dict[str, dict[str, list]] = {p: {'ratio': [], 'mae_a': [], 'mae_b': [],
+                                            'decide_ms': []} for p in setting.plume_sets}
     for reset_seed, scenarios in _episodes(setting, seed, count):
         for pset, sc in scenarios.items():
             m = run_episode(env, policy, seed=reset_seed, options={'scenario': sc})
@@ -221,6 +241,7 @@ def evaluate_policy(policy, setting: Setting, seed: int, count: int) -> dict[str
             r['mae_a'].append(m['mae_analysis'])
             r['mae_b'].append(m['mae_background'])
             r['ratio'].append(m['mae_analysis'] / m['mae_background'])
+            r['decide_ms'].append(m['decide_ms'])
     return res
 
 
@@ -283,12 +304,17 @@ def _train(job: sweep.Job, setting: Setting, method: Learned):
 
 
 # ------------------------------------------------------------------------------ a command
+def episodes_per_seed(command: str, preset: Preset) -> int:
+    return preset.bench_episodes if command in BENCH_COMMANDS else preset.eval_episodes
+
+
 def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
     settings, methods = COMMANDS[command]
     jobs = []
     for s in settings():
         for m in methods:
-            params = {'setting': dataclasses.asdict(s), 'eval_episodes': preset.eval_episodes}
+            params = {'setting': dataclasses.asdict(s),
+                      'eval_episodes': episodes_per_seed(command, preset)}
             if m == 'shipped':
                 params['checkpoint'] = SHIPPED
             if m in LEARNED:
@@ -314,13 +340,38 @@ def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
             rows.append({'method': job['method'], 'setting': job['setting'], 'plumes': pset,
                          'seed': job['seed'], 'episodes': len(r['ratio']),
                          'ratio': float(np.mean(r['ratio'])), 'mae_a': float(np.mean(r['mae_a'])),
-                         'mae_b': float(np.mean(r['mae_b']))})
+                         'mae_b': float(np.mean(r['mae_b'])),
+                         # (NaN in a record from before decision times were kept)
+                         'decide_ms': float(np.mean(r.get('decide_ms', np.nan)))})
             ratios.append(np.asarray(r['ratio']))
             if job['method'] == REFERENCE:
                 ref[(job['setting'], pset, job['seed'])] = ratios[-1]
     for row, ratio in zip(rows, ratios):
         base = ref.get((row['setting'], row['plumes'], row['seed']))
         row['vs_reference'] = float('nan') if base is None else float(np.mean(ratio - base))
+    return rows
+
+
+def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
+    """One row per (setting, plume set, method) other than REFERENCE: over every episode of
+    every seed, the difference of its ratio to REFERENCE's on the same episode (mean, 95 %
+    t-CI, n) and the share of episodes with a lower ratio (`wins`; ties count half)."""
+    per: dict[tuple, dict[int, np.ndarray]] = {}
+    for rec in records.values():
+        job = rec['job']
+        for pset, r in rec['result']['eval'].items():
+            per.setdefault((job['setting'], pset, job['method']), {})[job['seed']] = \
+                np.asarray(r['ratio'])
+    rows = []
+    for (setting, pset, method), seeds in per.items():
+        ref = per.get((setting, pset, REFERENCE))
+        if method == REFERENCE or ref is None or set(ref) != set(seeds):
+            continue
+        d = np.concatenate([seeds[k] - ref[k] for k in sorted(seeds)])
+        mean, lo, hi, n = sweep.mean_ci(d)
+        rows.append({'setting': setting, 'plumes': pset, 'method': method, 'episodes': n,
+                     'diff_mean': mean, 'diff_lo': lo, 'diff_hi': hi,
+                     'wins': float(np.mean((d < 0) + 0.5 * (d == 0)))})
     return rows
 
 
@@ -340,7 +391,8 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
     jobs = jobs_for(command, preset, out)
     seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
     log(f'[experiments] {command}, preset {preset_name} ({seeds} seeds, '
-        f'{preset.steps} / {preset.cells_steps} training steps, {preset.eval_episodes} '
+        f'{preset.steps} / {preset.cells_steps} training steps, '
+        f'{episodes_per_seed(command, preset)} '
         f'evaluation episodes per seed): '
         f'{len(jobs)} jobs into {out}')
     records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,

@@ -1,5 +1,6 @@
 """What an experiments command writes from its jobs' records: results.csv, summary.csv,
-summary.md (95 % CIs over seeds) and the plots. Pure: reads records, writes files."""
+paired.csv (differences to the reference, episode by episode), summary.md (95 % CIs) and
+the plots. Pure: reads records, writes files."""
 from __future__ import annotations
 
 import os
@@ -17,10 +18,12 @@ from .experiments import (
     REFERENCE,
     Preset,
     Setting,
+    episodes_per_seed,
+    paired_rows,
     result_rows,
 )
 
-VALUES = ('ratio', 'mae_a', 'mae_b', 'vs_reference')
+VALUES = ('ratio', 'mae_a', 'mae_b', 'decide_ms', 'vs_reference')
 
 
 def _commit() -> str:
@@ -44,15 +47,19 @@ def _order(names, wanted):
 def write_report(command: str, preset: Preset, out: str, records: dict[str, dict]
                  ) -> dict[str, str]:
     rows = [{'preset': preset.name, **r} for r in result_rows(records)]
-    have_ref = all(np.isfinite(r['vs_reference']) for r in rows)
+    have = {v for v in VALUES if all(np.isfinite(r[v]) for r in rows)}
+    have_ref = 'vs_reference' in have
     summary = sweep.summarise(rows, by=('preset', 'setting', 'plumes', 'method'),
-                              values=VALUES if have_ref else VALUES[:-1])
+                              values=tuple(v for v in VALUES if v in have))
+    paired = [{'preset': preset.name, **r} for r in paired_rows(records)]
     files = {'results': os.path.join(out, 'results.csv'),
              'summary_csv': os.path.join(out, 'summary.csv'),
+             'paired_csv': os.path.join(out, 'paired.csv'),
              'summary_md': os.path.join(out, 'summary.md'),
              'plot': os.path.join(out, f'{command}.png')}
     sweep.write_csv(files['results'], rows)
     sweep.write_csv(files['summary_csv'], summary)
+    sweep.write_csv(files['paired_csv'], paired)
     settings_fn, methods = COMMANDS[command]
     seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
     settings = settings_fn()
@@ -60,7 +67,7 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     flag = f' --cells-steps {cells}' if cells else ''
     md = [f'# {command} ({preset.name} preset)', '',
           f'Command: `python -m smog_planner.experiments {command} --preset {base}{flag}` '
-          f'at commit {_commit()}; {seeds} seeds x {preset.eval_episodes} evaluation '
+          f'at commit {_commit()}; {seeds} seeds x {episodes_per_seed(command, preset)} evaluation '
           f'episodes (held-out start cells); the paper\'s learners: {preset.steps} training '
           f'steps, C51 overrides {preset.c51 or "none (paper Table I)"}; DA-IQL-Cells and its '
           f'ablations: {preset.cells_steps} steps, train_config.CELLS_C51.' +
@@ -69,13 +76,19 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
           'Each cell: mean over seeds [95 % Student-t CI] of the per-seed mean over its '
           'episodes. ratio = MAE(x_a) / MAE(x_b); MAE in ppm.', '']
     by = {(s['setting'], s['plumes'], s['method']): s for s in summary}
+    pairs = {(p['setting'], p['plumes'], p['method']): p for p in paired}
     for pset in dict.fromkeys(p for s in settings for p in s.plume_sets):
         cols = [s for s in settings if pset in s.plume_sets]
         md += [f'## Plumes: {pset}', '']
+        if paired:
+            md += _paired_table(pairs, cols, pset, methods)
         tables = [('ratio', 'MAE(x_a) / MAE(x_b)', '.4f'), ('mae_a', 'MAE(x_a) (ppm)', '.4f')]
         if have_ref:
             tables.append(('vs_reference', f'Paired difference of the ratio to {REFERENCE} on '
-                           'the same episodes (negative: better than it)', '+.4f'))
+                           'the same episodes, per seed (negative: better than it)', '+.4f'))
+        if 'decide_ms' in have:
+            tables.append(('decide_ms', 'Decision time per slot, the whole team (ms, this '
+                           "machine's wall clock, beside the run's other workers)", '.2f'))
         for v, title, fmt in tables:
             md += [f'### {title}', '', '| method | ' + ' | '.join(c.name for c in cols) + ' |',
                    '|---|' + '---|' * len(cols)]
@@ -101,6 +114,24 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     md += [f'![{command}]({os.path.basename(files["plot"])})', '']
     write_atomic(files['summary_md'], '\n'.join(md))
     return files
+
+
+def _paired_table(pairs, cols, pset, methods) -> list[str]:
+    md = [f'### Paired difference of the ratio to {REFERENCE}, episode by episode', '',
+          'Mean over every episode of every seed [95 % t-CI] (negative: better than it), and '
+          'the share of episodes with a lower ratio.', '',
+          '| method | ' + ' | '.join(c.name for c in cols) + ' |', '|---|' + '---|' * len(cols)]
+    for m in methods:
+        if m == REFERENCE:
+            continue
+        cells = []
+        for c in cols:
+            p = pairs.get((c.name, pset, m))
+            cells.append('-' if p is None else
+                         f'{p["diff_mean"]:+.4f} [{p["diff_lo"]:+.4f}, {p["diff_hi"]:+.4f}], '
+                         f'wins {100 * p["wins"]:.0f} % of {p["episodes"]}')
+        md.append(f'| {m} | ' + ' | '.join(cells) + ' |')
+    return md + ['']
 
 
 def _curves(records, settings, methods, csv_path, png_path, label) -> list[str]:

@@ -13,6 +13,7 @@ _M = MissionConfig()
 MODE_PARAMS = {'random': ('seed',), 'lawnmower': ('seed',),
                'greedy_variance': ('alpha', 'delta', 'v0'),
                'greedy_variance_per_m': ('alpha', 'delta', 'v0'),
+               'rollout_variance': ('alpha', 'delta', 'v0', 'horizon', 'candidates'),
                'greedy': ('checkpoint', 'device', 'epsilon', 'seed', 'n_drones')}
 # mode 'train' (online.py) is no policy of policies.py: the node builds its learner itself.
 MODES = (*MODE_PARAMS, 'train')
@@ -22,7 +23,8 @@ MODES = (*MODE_PARAMS, 'train')
 class PolicyParams:
     drone_id: str = param('', '"" = the last namespace component')
     mode: str = param('greedy_variance_per_m', 'greedy_variance_per_m (variance reduction per '
-                      'metre, the best on the default mission: docs/results), greedy (C51 from '
+                      'metre, the best on the default mission: docs/results), rollout_variance '
+                      '(greedy per metre looking ahead, rollout.py), greedy (C51 from '
                       'checkpoint), random, lawnmower, greedy_variance, train (online C51 '
                       'training, online.py)')
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
@@ -34,6 +36,10 @@ class PolicyParams:
     alpha: float = param(_M.alpha, "greedy_variance*: the BLUE model the assimilator uses")
     delta: float = param(_M.delta, 'greedy_variance*: correlation decay, 1/m')
     v0: float = param(_M.v0, 'greedy_variance*: observation-error variance, ppm^2')
+    horizon: int = param(10, 'rollout_variance: slots each simulated future lasts, this one '
+                         'included (0 = until every budget is spent)')
+    candidates: int = param(16, "rollout_variance: a drone's moves scored by rollout, its best "
+                            "by greedy per metre's score (0 = every legal move)")
     device: str = param('cpu', 'cpu or cuda')
     preset: str = param('quick', 'train: the C51 settings of this offline-trainer preset '
                         '(quick, paper, cells, cells_quick: drones choose in turn, from '
@@ -60,7 +66,8 @@ class PolicyParams:
         # (A policy's own arguments, the checkpoint's fit included, are make_policy's to judge.)
         if self.mode not in MODES:
             raise ValueError(f'mode {self.mode!r} is no mode: use one of {", ".join(MODES)}')
-        require(self, at_least_0=('seed', 'resend_s', 'checkpoint_every', 'n_drones'),
+        require(self, at_least_0=('seed', 'resend_s', 'checkpoint_every', 'n_drones', 'horizon',
+                                  'candidates'),
                 above_0=('threads', 'max_cells'))
         self.mission(1)   # the mission's own ranges: alpha, delta, the budget, ...
 

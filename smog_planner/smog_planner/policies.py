@@ -18,6 +18,7 @@ Policies (the baselines a user would pick instead of the learned one):
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -476,6 +477,9 @@ def make_policy(name: str, **kwargs) -> Policy:
         return GreedyVariance(**kwargs)
     if name == 'greedy_variance_per_m':
         return GreedyVariancePerMetre(**kwargs)
+    if name == 'rollout_variance':
+        from .rollout import RolloutVariance
+        return RolloutVariance(**kwargs)
     if name == 'greedy':
         kw = dict(kwargs)
         path = kw.pop('checkpoint', None)
@@ -502,14 +506,18 @@ def run_episode(env, policy: Policy, seed: int, episode: int | None = None,
     seed: env.reset seed (start cells). episode: the view's episode number (what keys the
     policy's randomness; default: seed). Returns the episode's metrics: final MAE of x_a and
     of x_b (ppm), distance flown (m, team total and per drone), steps (slots after step 0),
-    team_return (sum of the team rewards R_t, t >= 1) and illegal_actions (should be 0).
+    team_return (sum of the team rewards R_t, t >= 1), illegal_actions (should be 0) and
+    decide_ms (mean wall-clock ms of a slot's joint_actions).
     """
     env.reset(seed=seed, options=options)
     episode = seed if episode is None else episode
-    team_return = 0.0
+    team_return, decide = 0.0, []
     infos = None
     while env.agents:
-        acts = policy.joint_actions(view_from_env(env, episode))
+        view = view_from_env(env, episode)
+        started = time.perf_counter()
+        acts = policy.joint_actions(view)
+        decide.append(time.perf_counter() - started)
         _, _, _, _, infos = env.step({a: int(acts[i]) for i, a in enumerate(env.possible_agents)
                                       if a in env.agents})
         team_return += next(iter(infos.values()))['team_reward']
@@ -520,4 +528,5 @@ def run_episode(env, policy: Policy, seed: int, episode: int | None = None,
             'distance_per_drone': env.distance.tolist(),
             'steps': int(env.step_count),
             'team_return': float(team_return),
-            'illegal_actions': int(env.illegal.sum())}
+            'illegal_actions': int(env.illegal.sum()),
+            'decide_ms': 1e3 * float(np.mean(decide))}

@@ -120,6 +120,26 @@ def test_start_cells_option_and_random_distinct_starts():
         env.reset(options={'start_cells': [5, 6]})
 
 
+def test_each_seeded_episode_draws_its_own_sensor_noise():
+    """Evaluation episodes reset with seeds of their own read noise of their own (the same
+    for the same seed); unseeded, episodes count from the mission seed as the drones do."""
+    from smog_drone_sim.sensor import Sensor, drone_sensor_seeds
+    env = SmogParallelEnv(sensor_noise=1.0, v0=1.0, seed=7)
+    start = {'start_cells': [5, 6, 7]}
+    x_a = []
+    for seed in (1, 2, 1):
+        env.reset(seed=seed, options=start)
+        x_a.append(env.assimilation.x_a.copy())
+    assert not np.allclose(x_a[0], x_a[1])
+    np.testing.assert_array_equal(x_a[0], x_a[2])
+    fresh = SmogParallelEnv(sensor_noise=1.0, v0=1.0, seed=7)
+    for episode in range(2):
+        fresh.reset(options=start)
+        drone = Sensor(fresh.scenario.truth, 1.0, drone_sensor_seeds(7, 3, episode)[2])
+        drone.read(7)   # its reading at the start cell, which the env has taken
+        assert fresh.sensors[2].read(42) == drone.read(42)
+
+
 def test_a_scenario_per_episode_and_by_option():
     from smog_drone_sim.family import episode_plumes, family_plume
     from smog_drone_sim.scenario import mission_background

@@ -11,7 +11,8 @@ from smog_planner.sweep import Job
 
 MICRO = E.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
                  eval_every=20,
-                 c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20))
+                 c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20),
+                 bench_episodes=3)
 
 
 def _rows(path):
@@ -48,6 +49,38 @@ def test_hard_command_writes_its_report_and_resumes(tmp_path):
     assert '[sweep] 48 jobs: all already done (resumed)' in logs, logs[:3]
 
 
+def test_planners_are_compared_episode_by_episode(tmp_path):
+    """paired.csv: each planner's ratio minus the reference's on the same episode, over every
+    episode of every seed; the rollout planner among them, and its decision time kept."""
+    preset = MICRO.replace(seeds=2)
+    out = str(tmp_path / 'planners')
+    files = E.run_command('planners', preset, out, workers=0, log=lambda s: None)
+    settings, methods = E.COMMANDS['planners']
+    assert 'rollout_variance' in methods and E.REFERENCE in methods
+
+    def ratios(method, setting, pset):
+        return np.concatenate([json.load(open(os.path.join(out, 'jobs', Job(
+            method, setting, seed).key + '.json')))['result']['eval'][pset]['ratio']
+            for seed in range(2)])
+
+    paired = _rows(files['paired_csv'])
+    assert {(r['setting'], r['plumes'], r['method']) for r in paired} == {
+        (s.name, p, m) for s in settings() for p in s.plume_sets for m in methods
+        if m != E.REFERENCE}
+    for r in paired:
+        d = ratios(r['method'], r['setting'], r['plumes']) - \
+            ratios(E.REFERENCE, r['setting'], r['plumes'])
+        assert int(r['episodes']) == d.size == 6
+        assert float(r['diff_mean']) == pytest.approx(d.mean(), rel=1e-9, abs=1e-12)
+        assert float(r['diff_lo']) <= float(r['diff_mean']) <= float(r['diff_hi'])
+        assert float(r['wins']) == pytest.approx(np.mean((d < 0) + 0.5 * (d == 0)))
+    md = open(files['summary_md']).read()
+    assert 'episode by episode' in md and '| rollout_variance |' in md
+    assert '2 seeds x 3 evaluation episodes' in md
+    summary = _rows(files['summary_csv'])
+    assert all(float(r['decide_ms_mean']) > 0 for r in summary)
+
+
 def test_a_planners_numbers_are_its_episodes(tmp_path):
     """The stored evaluation is run_episode's, on the stated start cells and plumes."""
     from smog_drone_sim.family import family_plume
@@ -67,7 +100,7 @@ def test_curves_report_their_learning_curves(tmp_path):
     out = str(tmp_path / 'curves')
     micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=40, cells_steps=30,
                      eval_episodes=1, eval_every=20,
-                     c51=MICRO.c51)
+                     c51=MICRO.c51, bench_episodes=1)
     files = E.run_command('curves', micro, out, workers=0, log=lambda s: None)
     rows = _rows(files['curves_csv'])
     assert {r['method'] for r in rows} == set(E.COMMANDS['curves'][1])
@@ -89,7 +122,7 @@ def test_cli_errors(capsys):
 
 def test_the_shipped_checkpoint_is_evaluated_beside_the_planners(tmp_path):
     micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=0, cells_steps=0, eval_episodes=1,
-                     eval_every=1, c51={})
+                     eval_every=1, c51={}, bench_episodes=1)
     files = E.run_command('shipped', micro, str(tmp_path / 's'), workers=0, log=lambda s: None)
     rows = _rows(files['results'])
     assert {(r['setting'], r['plumes']) for r in rows if r['method'] == 'shipped'} == {

@@ -305,8 +305,10 @@ def test_run_episode_metrics():
     assert m['mae_background'] == env.assimilation.mae_background
     assert m['mae_analysis'] == env.assimilation.result.mae_analysis < m['mae_background']
     assert m['steps'] == env.step_count
-    assert np.isfinite(m['team_return'])
-    assert m == run_episode(env, RandomNavigation(1), seed=3)
+    assert np.isfinite(m['team_return']) and m['decide_ms'] > 0
+    again = run_episode(env, RandomNavigation(1), seed=3)
+    assert {k: v for k, v in m.items() if k != 'decide_ms'} == \
+        {k: v for k, v in again.items() if k != 'decide_ms'}   # all but the wall clock
 
 
 def test_greedy_per_metre_scores_gain_by_the_flight_it_costs():
