@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup demo mission train test lock clean params bench-blue bench-train bench-ros bench-online
+.PHONY: help setup demo mission train test lock clean params bench-blue bench-train bench-plan bench-ros bench-online
 
 help:
 	@echo "make demo   - fly the 3-drone mission over ROS 2, write out/demo/ (DEMO_ARGS=...)"
@@ -13,7 +13,7 @@ help:
 	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
 	@echo "make params - regenerate node configs and docs/nodes.md parameter tables from the code"
-	@echo "make bench-blue / bench-train / bench-ros / bench-online - benchmarks (QUICK=1 for the CI-sized run)"
+	@echo "make bench-blue / bench-train / bench-plan / bench-ros / bench-online - benchmarks (QUICK=1 for the CI-sized run)"
 
 setup:
 	@bash tools/setup.sh
@@ -49,6 +49,9 @@ bench-blue: setup
 
 bench-train: setup
 	@$(ENV) nice python smog_planner/benchmarks/bench_train.py $(BENCH_FLAGS)
+
+bench-plan: setup
+	@$(ENV) nice python smog_planner/benchmarks/bench_plan.py $(BENCH_FLAGS)
 
 bench-ros: setup
 	@$(ENV) nice python smog_bringup/benchmarks/bench_ros.py $(BENCH_FLAGS)

@@ -13,4 +13,8 @@ import smog_drone_sim  # noqa: F401
 import smog_planner  # noqa: F401
 
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+if os.environ.get('PYTEST_XDIST_WORKER'):
+    # pytest-xdist's workers (gw0, gw1, ...) inherit the controller's domain: each its own.
+    os.environ['ROS_DOMAIN_ID'] = str(
+        1 + (int(os.environ['ROS_DOMAIN_ID']) + int(os.environ['PYTEST_XDIST_WORKER'][2:])) % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

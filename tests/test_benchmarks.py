@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize('script, expect, writes', [
     ('smog_assimilator/benchmarks/bench_blue.py', 'faster than sklearn', ()),
     ('smog_planner/benchmarks/bench_train.py', 'updates/s', ()),
+    ('smog_planner/benchmarks/bench_plan.py', 'rollout_variance at its defaults', ()),
     ('smog_bringup/benchmarks/bench_ros.py', 'slots/s', ()),
     ('smog_bringup/benchmarks/bench_online.py', 'online training: ', ()),
     ('smog_bringup/benchmarks/online_band.py', 'inside the in-process min..max',

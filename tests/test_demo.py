@@ -130,9 +130,10 @@ def test_a_replay_of_the_recording_writes_the_same_outputs(demo, tmp_path):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert json.loads((again / 'summary.json').read_text()) == \
         json.loads((out / 'summary.json').read_text())
-    assert sorted(p.name for p in again.iterdir()) == ['convergence.png', 'maps.png',
-                                                        'summary.json']
-    for name in ('summary.json', 'maps.png', 'convergence.png'):
+    outputs = ['analysis.tif', 'convergence.png', 'maps.png', 'summary.json', 'tracks.geojson',
+               'variance.tif']
+    assert sorted(p.name for p in again.iterdir()) == outputs
+    for name in outputs:
         assert (again / name).read_bytes() == (out / name).read_bytes(), name
     assert run.stdout.splitlines()[-1] == next(
         line for line in demo[1].stdout.splitlines() if line.startswith('result:'))

@@ -55,8 +55,8 @@ SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'smog_planner', 'checkpo
                        'da-iql-cells-3x2000.pt')
 
 
-@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m', 'greedy',
-                                  'greedy-shipped'])
+@pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m',
+                                  'rollout_variance', 'greedy', 'greedy-shipped'])
 def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     """greedy-shipped: the committed DA-IQL-Cells checkpoint (per-action features, drones
     choosing in turn), computed by each node from the messages as by the team in-process."""

@@ -13,6 +13,14 @@ from that recording (and, it being a simulation, from the scenario's truth):
   OUT/maps.png         truth, background x_b, final analysis x_a with the drones' tracks,
                        posterior variance
   OUT/convergence.png  MAE(x_a) per slot and the team reward per slot
+  OUT/analysis.tif     the last episode's final analysis x_a (ppm), GeoTIFF, and
+  OUT/variance.tif     its posterior variance (ppm^2): a Transverse Mercator CRS centred at the
+                       mission's map_origin, each pixel centre at its cell centre's lon/lat
+  OUT/tracks.geojson   the last episode's tracks (a LineString per drone: its sensed cells) and
+                       readings (a Point each: drone, episode, step, cell, ppm), WGS-84 lon/lat
+The geo-referenced ones (geo_outputs.py) put the map at the launch file's map_origin argument
+(ArduPilot's CMAC field by default; recorded in the MISSION record): where SITL vehicles fly
+it, and where simulated drones, which fly in the map frame only, nominally do.
 The scheme is read from the recorded rewards; bias, alpha, delta, K, v0, the budgets and the
 scenario are the assimilator's parameters as the launch file resolves them: its config file
 (assimilator.yaml), then the launch file's own values, which set alpha and delta (launch
@@ -314,7 +322,7 @@ def run(args) -> int:
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
     recording = os.path.join(out, 'mission.mcap')
-    for f in [recording] + [os.path.join(out, name) for name in replay.FILES.values()]:
+    for f in [recording] + [os.path.join(out, name) for name in replay.OUTPUTS.values()]:
         if os.path.exists(f):       # nothing stale from an earlier run can pass for this one
             os.remove(f)
     print(f"{PREFIX} {args.drones} drones ({args.vehicle}), policy {args.mode}, "
@@ -337,9 +345,13 @@ def run(args) -> int:
         params = assimilator_parameters(launch_arguments(args))
     except launcher.LaunchError as exc:
         raise DemoError(f'the mission launch file: {exc}') from None
+    try:
+        origin = list(launch_main.map_origin(launch_arguments(args)))
+    except (launcher.LaunchError, ValueError) as exc:
+        raise DemoError(f'the mission launch file: {exc}') from None
     mission = {'mode': args.mode, 'n_drones': args.drones, 'episodes': args.episodes,
                'seed': args.seed, 'time_scale': args.time_scale, 'vehicle': args.vehicle,
-               'keystore': args.keystore}
+               'keystore': args.keystore, 'map_origin': origin}
     facts = fly(args, recording, replay.mission_record(mission, params))
 
     def warn(line):

@@ -19,6 +19,8 @@ import sys
 import tempfile
 
 from smog_bringup import launcher, preflight
+from smog_bringup.geo_outputs import parse_origin
+from smog_bringup.launcher.actions import Arg
 from smog_common import keystore
 
 PARAMS_DIR_ENV = 'SMOG_LAUNCH_PARAMS_DIR'
@@ -55,6 +57,21 @@ def launch_file(positional: list) -> str:
     if len(positional) == 2:
         return _find_in_share(*positional)
     raise launcher.LaunchError(f'expected FILE or PKG FILE, got {positional}')
+
+
+def map_origin(arguments: dict):
+    """The mission's map_origin, geo_outputs.parse_origin() of the launch file's map_origin
+    argument: as given in ``arguments``, else its default. ValueError when it is no [lat,
+    lon, alt]."""
+    text = arguments.get('map_origin')
+    if text is None:
+        description = launcher.LaunchDescription(launch_file([]))
+        (arg,) = [a for a in description.actions if isinstance(a, Arg) and a.name == 'map_origin']
+        if arg.default is None or not all(isinstance(p, str) for p in arg.default):
+            raise ValueError(f'the launch argument map_origin has no literal default: '
+                             f'{arg.default!r}')
+        text = ''.join(arg.default)
+    return parse_origin(text)
 
 
 def with_keystore(description, arguments: list, folder: str, say=print) -> list:

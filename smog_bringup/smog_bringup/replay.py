@@ -4,7 +4,16 @@
 
 `make demo` writes its own outputs with write_report() from its recording once it is closed,
 so a replay of the demo's mission.mcap writes the same summary.json, maps.png and
-convergence.png. What the numbers need besides the messages is in the recording itself:
+convergence.png, and the same geo-referenced outputs of the last episode (the one maps.png
+shows; geo_outputs.py): analysis.tif and variance.tif (GeoTIFF: its final analysis x_a and
+posterior variance, in a Transverse Mercator at the mission's map_origin) and tracks.geojson
+(WGS-84 lon/lat: each drone's track of sensed cells, and a Point per reading), listed in
+summary['georeference'] with the map_origin and the CRS. The map_origin is the recording's
+(MISSION's mission.map_origin, the mission launch file's map_origin argument; with SITL
+vehicles where they fly, with simulated drones where the map nominally lies); a recording
+that names none (made before it was recorded) is geo-referenced at the launch file's
+default, and summary['georeference']['from'] says so.
+What the numbers need besides the messages is in the recording itself:
 metadata record MISSION (the mission and the assimilator's parameters; written first, so a
 file cut short keeps it) and RUN (how it ran; written last). A recording without them (made
 by another recorder) is reported with the launch file's defaults, and says so.
@@ -32,12 +41,14 @@ from typing import Optional
 
 from smog_common import topics
 
-from . import plots, report
+from . import geo_outputs, plots, report
 
 MISSION, RUN = 'smog_mission', 'smog_run'
 PREFIX = 'smog replay:'
 # The outputs, beside the recording's name in summary['files'].
 FILES = {'summary': 'summary.json', 'maps': 'maps.png', 'convergence': 'convergence.png'}
+# Every output of a report: FILES and the geo-referenced ones (summary['georeference']).
+OUTPUTS = {**FILES, **geo_outputs.FILES}
 
 
 class ReplayError(Exception):
@@ -46,7 +57,7 @@ class ReplayError(Exception):
 
 def mission_record(mission: dict, params: dict) -> dict[str, str]:
     """Metadata record MISSION: the mission (mode, n_drones, episodes, seed, time_scale,
-    vehicle) and the assimilator's parameters."""
+    vehicle, map_origin) and the assimilator's parameters."""
     return {'json': json.dumps({'mission': mission, 'params': params})}
 
 
@@ -149,10 +160,56 @@ def _keystore_of(tape: report.Tape, given: Optional[str], warn) -> Optional[str]
     return None
 
 
+def _map_origin(tape: report.Tape, warn) -> tuple[Optional[tuple], str]:
+    """(map_origin or None, where it comes from) of a recording: MISSION's, else the launch
+    file's default."""
+    described = _record(tape, MISSION)
+    mission = described.get('mission') if isinstance(described, dict) else None
+    given = mission.get('map_origin') if isinstance(mission, dict) else None
+    why = 'the recording names none'
+    if given is not None:
+        try:
+            return geo_outputs.parse_origin(given), 'recording'
+        except ValueError as exc:
+            why = f"the recording's {exc}"
+            warn(f"{why}: geo-referenced at the launch file's default")
+    from .launch_main import map_origin
+    from .launcher import LaunchError
+    try:
+        return map_origin({}), f"the launch file's default ({why})"
+    except (LaunchError, ValueError) as exc:
+        warn(f"no geo-referenced outputs: {why} and the launch file's default is none ({exc})")
+        return None, f"none ({why}; the launch file's default: {exc})"
+
+
+def _georeference(out: str, tape: report.Tape, recording: report.Recording,
+                  summary: dict, warn) -> dict:
+    """analysis.tif, variance.tif and tracks.geojson of the last episode (maps.png's) in
+    out; summary['georeference']."""
+    origin, source = _map_origin(tape, warn)
+    said = {'map_origin': None if origin is None else
+            {'lat': origin.lat, 'lon': origin.lon, 'alt_m': origin.alt},
+            'from': source, 'crs': None if origin is None else geo_outputs.proj4(origin),
+            'episode': None, 'files': {}}
+    if origin is None or not summary['episodes']:
+        return said
+    from smog_common.convert import map_values
+    last = summary['episodes'][-1]
+    ep = recording.episodes[last['episode']]
+    final = ep.states[last['steps']]
+    said['files'] = geo_outputs.write_outputs(
+        out, recording.grid, origin, ep.episode, map_values(final.analysis),
+        map_values(final.variance), last['cells_sensed'],
+        geo_outputs.readings(tape.messages, ep, recording.grid))
+    said['episode'] = ep.episode
+    return said
+
+
 def write_report(recording_path: str, out: str,
                  warn: Callable[[str], None] = lambda line: None,
                  keystore: Optional[str] = None) -> dict:
-    """summary.json, maps.png and convergence.png in ``out`` from a recording; the summary.
+    """summary.json, maps.png and convergence.png in ``out`` from a recording, and the last
+    episode's analysis.tif, variance.tif and tracks.geojson; the summary.
 
     Raises OSError when the file cannot be opened, ReplayError when nothing of it can be
     reported. The damage, the messages left out and the missing metadata go to warn(); what
@@ -195,9 +252,10 @@ def write_report(recording_path: str, out: str,
                         **{k: FILES[k] for k in written}}
     os.makedirs(out, exist_ok=True)
     paths = {k: os.path.join(out, FILES[k]) for k in written}
-    for path in FILES.values():    # nothing stale from an earlier report can pass for this one
+    for path in OUTPUTS.values():  # nothing stale from an earlier report can pass for this one
         if os.path.exists(os.path.join(out, path)):
             os.remove(os.path.join(out, path))
+    summary['georeference'] = _georeference(out, tape, recording, summary, warn)
     with open(paths['summary'], 'w') as f:
         json.dump(summary, f, indent=1)
     if summary['episodes']:
@@ -207,14 +265,15 @@ def write_report(recording_path: str, out: str,
 
 def listing(summary: dict, out: str) -> list[str]:
     """A line per output written, as the demo and the replay print them."""
+    files = {**summary['files'], **(summary.get('georeference') or {}).get('files', {})}
     return [f'  {key:<12} {os.path.join(os.path.abspath(out), name)}'
-            for key, name in summary['files'].items() if key != 'recording']
+            for key, name in files.items() if key != 'recording']
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(
-        prog='smog-replay', description="Write a mission recording's summary.json and "
-        'pictures, as `make demo` writes them.')
+        prog='smog-replay', description="Write a mission recording's summary.json, "
+        'pictures and geo-referenced maps and tracks, as `make demo` writes them.')
     p.add_argument('recording', help='the MCAP recording (e.g. out/demo/mission.mcap)')
     p.add_argument('--out', default=os.path.join('out', 'replay'),
                    help='output folder (default out/replay)')

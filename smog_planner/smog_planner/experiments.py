@@ -189,11 +189,13 @@ def _hard_settings() -> list[Setting]:
 
 
 def _bench_settings() -> list[Setting]:
-    # Budgets at which greedy per metre still leaves 10-25 % of the error (at 3 x 2000 m,
-    # the default mission, every decent planner is below 0.03: a saturated benchmark).
+    # Budgets at which greedy per metre still leaves 10-25 % of the error, and the default
+    # mission (3 x 2000 m), where every decent planner is below 0.03 (saturated): the
+    # default planner is chosen there, the planners told apart on the others.
     return ([Setting(f'hard-{n}x500-noise', n_drones=n, budget=500.0, noise=NOISE_PPM,
                      plumes='family') for n in (3, 2)]
-            + [Setting(f'paper-3x{b}', budget=float(b)) for b in (500, 700)])
+            + [Setting(f'paper-3x{b}', budget=float(b)) for b in (500, 700)]
+            + [Setting('default-3x2000')])
 
 
 COMMANDS = {
