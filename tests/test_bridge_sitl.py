@@ -19,7 +19,9 @@ from smog_common.secure import hand_driven
 from smog_msgs.msg import DroneStatus, EpisodeStart, Observation, Waypoint
 
 BINARY, WHY = find_binary()
-pytestmark = pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}')
+# SITL instances of one worker at a time (make test's workers: tools/run_tests.sh)
+pytestmark = [pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}'),
+              pytest.mark.xdist_group('sitl')]
 EXE = os.path.join(os.environ.get('COLCON_PREFIX_PATH', '').split(':')[0] or 'ros2_ws/install',
                    'smog_drone_sim', 'lib', 'smog_drone_sim', 'mavlink_bridge')
 RADIUS = 2.0

@@ -204,6 +204,7 @@ def test_a_checkpoint_that_cannot_fly_the_mission_is_refused_at_once(tmp_path, c
     assert 'Traceback' not in run.stderr
 
 
+@pytest.mark.xdist_group('sitl')
 def test_demo_on_sitl_writes_the_same_outputs_with_the_flown_paths(tmp_path):
     from sitl import find_binary, free_instances
     binary, why = find_binary()

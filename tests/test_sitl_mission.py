@@ -14,7 +14,9 @@ from smog_drone_sim.plume import fft07_surrogate
 from smog_drone_sim.scenario import mission_background
 
 BINARY, WHY = find_binary()
-pytestmark = pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}')
+# SITL instances of one worker at a time (make test's workers: tools/run_tests.sh)
+pytestmark = [pytest.mark.skipif(BINARY is None, reason=f'no ArduPilot SITL: {WHY}'),
+              pytest.mark.xdist_group('sitl')]
 N, RADIUS = 3, 2.0
 
 

@@ -14,7 +14,6 @@ import os
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
@@ -231,7 +230,8 @@ class AssimilatorNode(Node):
         self.finished = True
         self.get_logger().info(f'{self.schedule.episodes} episode(s), {self.schedule.steps} '
                                f'steps done; exiting in {self.linger} s')
-        self.create_timer(max(self.linger, 1e-3), lambda: rclpy.try_shutdown())
+        # spin.run ends at done, without rcl's teardown (see spin.py)
+        self.create_timer(max(self.linger, 1e-3), lambda: setattr(self, 'done', True))
 
     def try_start(self):
         missing = sorted(set(self.ids) - self.heard_ids)

@@ -27,7 +27,8 @@ def test_a_bad_value_is_said_once_for_every_node_it_concerns(tmp_path):
         'studies 0.1-0.7) (assimilator-1)',
         'time_scale must be >= 0, got -1.0 (drone_0_sim-3, drone_1_sim-5)',
         "mode 'foo' is no mode: use one of random, lawnmower, greedy_variance, "
-        'greedy_variance_per_m, greedy, train (drone_0_policy-4, drone_1_policy-6)']
+        'greedy_variance_per_m, rollout_variance, greedy, train (drone_0_policy-4, '
+        'drone_1_policy-6)']
 
 
 @pytest.mark.parametrize('arg,why', [('delta:=0.0', 'delta must be > 0'),

@@ -1,17 +1,19 @@
 """The one way every smog node runs: Jazzy's shutdown idiom, and bad parameters as one line.
 
-    spin until SIGINT / finally: close(); rclpy.try_shutdown()
-    (no `with rclpy.init()`: that is newer than Jazzy)
+    spin until SIGINT or node.done / finally: close(); leave (rclpy.try_shutdown() if no
+    node was built)   (no `with rclpy.init()`: that is newer than Jazzy)
 
 SIGINT is neither rclpy's signal handler (which shuts the context down from a thread of its
 own) nor Python's KeyboardInterrupt (raised between any two bytecodes, also inside rclpy's
 message conversion, where pybind11 turns it into a RuntimeError and the node dies with a
 traceback and exit status 1: seen at a mission's end under a flood). It only sets a flag that
 the loop reads at its next wake, so teardown is one thread, in order: spin ends, the node's
-own `close()` (a checkpoint, a journal, a MAVLink link), the context is shut down, and the
-process exits. The node is not destroyed one entity at a time: rcl_node_fini hung now and then
-after SIGINT (about once in 40 missions, with either signal handling), holding the GIL, until
-the launcher's SIGTERM; the process's end releases everything instead.
+own `close()` (a checkpoint, a journal, a MAVLink link), and the process exits. Neither the
+node nor the context is torn down by rcl: rcl_node_fini hung now and then after SIGINT (about
+once in 40 missions, with either signal handling), holding the GIL, and so did rcl_shutdown
+(the context's, seen on a loaded machine at a mission's end), each until the launcher's
+SIGTERM made the process's exit status a failure; the process's end releases everything
+instead (its DDS participant was never destroyed either way: that is rmw's context fini).
 """
 import faulthandler
 import os
@@ -46,15 +48,16 @@ def run(node_class, args=None) -> None:
         signal.signal(signal.SIGINT, lambda *_: stop.set())
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not stop.is_set():
+        while rclpy.ok() and not stop.is_set() and not getattr(node, 'done', False):
             executor.spin_once(timeout_sec=_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None and hasattr(node, 'close'):
             node.close()
-        rclpy.try_shutdown()
-    if node is not None:  # spun to its end: leave, not through rcl_node_fini (above)
+        if node is None:
+            rclpy.try_shutdown()
+    if node is not None:  # spun to its end: leave, not through rcl's teardown (above)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)

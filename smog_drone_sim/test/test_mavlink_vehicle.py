@@ -20,6 +20,9 @@ from smog_common.grid import Grid
 from smog_drone_sim.geo import enu_to_geodetic, ned_to_enu
 from smog_drone_sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig, signing_key_bytes
 
+# SITL instances of one worker at a time (make test's workers: tools/run_tests.sh)
+pytestmark = pytest.mark.xdist_group('sitl')
+
 M = mav2
 RES = 50.0
 KEY = bytes(range(1, 33))
