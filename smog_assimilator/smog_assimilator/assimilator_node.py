@@ -47,6 +47,9 @@ from .journal import Journal, JournalError
 from .params import AssimilatorParams
 from .schedule import Schedule
 
+# At a mission's end, the longest wait for every subscriber to acknowledge the last messages
+# (a subscriber that is gone, or stopped, never does).
+ACK_S = 10.0
 LINK_STATES = (DroneStatus.LINK_UNKNOWN, DroneStatus.LINK_OK, DroneStatus.LINK_DEGRADED,
                DroneStatus.LINK_LOST)
 
@@ -230,8 +233,14 @@ class AssimilatorNode(Node):
         self.finished = True
         self.get_logger().info(f'{self.schedule.episodes} episode(s), {self.schedule.steps} '
                                f'steps done; exiting in {self.linger} s')
-        # spin.run ends at done, without rcl's teardown (see spin.py)
-        self.create_timer(max(self.linger, 1e-3), lambda: setattr(self, 'done', True))
+        self.create_timer(max(self.linger, 1e-3), self.leave)
+
+    def leave(self):
+        # The last state, rewards and maps reach every subscriber still there before the
+        # process ends; then spin.run ends at done, without rcl's teardown (see spin.py).
+        qos.wait_acked((self.state_pub, self.reward_pub, self.analysis_pub, self.variance_pub,
+                        self.start_pub), ACK_S)
+        self.done = True
 
     def try_start(self):
         missing = sorted(set(self.ids) - self.heard_ids)

@@ -37,6 +37,7 @@ from . import views
 
 MAPS = {'analysis': topics.ANALYSIS, 'variance': topics.VARIANCE,
         'background': topics.BACKGROUND}
+CLOSE_ACK_S = 2.0
 GRID_TOPIC = '/smog/view/{}_grid'
 MARKERS_TOPIC = '/smog/view/markers'
 MARKERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -93,6 +94,11 @@ class ViewsNode(Node):
             qos.subscribe(self, Observation, *guard.guard(
                 f'/{d}/{topics.OBSERVATION}', 'observation',
                 lambda m, d=d: self.on_observation(m, d)), qos.EVENTS)
+
+    def close(self):
+        # Stopped at a mission's end (spin.py): what the viewers have not yet taken is
+        # delivered first, within the launcher's grace before SIGTERM (5 s).
+        qos.wait_acked([v.pub for v in (*self.grids.values(), self.markers)], CLOSE_ACK_S)
 
     def _grid(self, name):
         return views.grid_msg(self.maps[name]) if name in self.maps else None

@@ -46,3 +46,19 @@ def subscribe(node, msg_type, topic: str, callback, profile: QoSProfile, **kwarg
     return node.create_subscription(
         msg_type, topic, callback, profile,
         event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible), **kwargs)
+
+
+def wait_acked(publishers, timeout_s: float) -> bool:
+    """Until every reliable subscriber has acknowledged what `publishers` sent, at most
+    `timeout_s` in all: a process that ends at once drops what a slow subscriber (one on a
+    loaded machine) has not yet taken, and with it a mission's last state. True when all was
+    acknowledged (at once, as a rule)."""
+    import time
+
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + timeout_s
+    acked = True
+    for pub in publishers:
+        left = max(deadline - time.monotonic(), 0.0)
+        acked = pub.wait_for_all_acked(Duration(seconds=left)) and acked
+    return acked
