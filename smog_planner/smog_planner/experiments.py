@@ -230,7 +230,7 @@ def _episodes(setting: Setting, seed: int, count: int):
 
 
 def evaluate_policy(policy, setting: Setting, seed: int, count: int) -> dict[str, Any]:
-    """{plume set: {ratio, mae_a, mae_b: lists over the block's episodes}}."""
+    """{plume set: {ratio, mae_a, mae_b, decide_ms: lists over the block's episodes}}."""
     env = SmogParallelEnv(setting.mission())
     res: dict[str, dict[str, list]] = {p: {'ratio': [], 'mae_a': [], 'mae_b': [],
                                             'decide_ms': []} for p in setting.plume_sets}
