@@ -8,6 +8,9 @@ observations, waypoints and rewards keep a backlog (EVENTS): a learner must see 
 of an episode, even when the next one follows at once (a landed drone answers nothing), and a
 reader that wants only the newest state reads with depth 1.
 """
+import time
+
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -53,9 +56,6 @@ def wait_acked(publishers, timeout_s: float) -> bool:
     `timeout_s` in all: a process that ends at once drops what a slow subscriber (one on a
     loaded machine) has not yet taken, and with it a mission's last state. True when all was
     acknowledged (at once, as a rule)."""
-    import time
-
-    from rclpy.duration import Duration
     deadline = time.monotonic() + timeout_s
     acked = True
     for pub in publishers:
