@@ -2,6 +2,12 @@
 
     python smog_assimilator/benchmarks/bench_blue.py           # full table (a few minutes)
     python smog_assimilator/benchmarks/bench_blue.py --quick   # n <= 10000 subset, seconds
+    python smog_assimilator/benchmarks/bench_blue.py --slot    # per-slot table only (n = 1e4)
+
+The per-slot table (also in the full and --quick runs, at n = 2500 with --quick) times one
+mission slot: 8 drones' readings added to ~1e3 so far, by SequentialBlue.extend against
+today's re-solve of all readings (blue_analysis, compute_variance=True), both followed by the
+8 counterfactual means the difference reward needs, delta = 0.014 /m.
 
 Everything runs on one BLAS thread (set before numpy is imported, and threadpoolctl), all
 methods in the same process and run, best of a few repeats. Problems: regular square-ish
@@ -33,6 +39,7 @@ except ImportError:  # pragma: no cover - the env vars above already pin BLAS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from smog_assimilator.blue import BlueParams, blue_analysis  # noqa: E402
+from smog_assimilator.sequential import SequentialBlue  # noqa: E402
 
 ALPHA, DELTA, V0, RES = 0.3, 0.015, 0.0, 50.0
 N_DRONES = 10
@@ -42,6 +49,14 @@ QUICK_N = (100, 2500, 10000)
 QUICK_M = (10, 200)
 SKLEARN_MAX_N = 40000
 DENSE_MAX_N = 10000
+SLOT_DELTA, SLOT_DRONES, SLOT_READINGS = 0.014, 8, 1000
+SLOT_GRID, SLOT_GRID_QUICK = (100, 100), (50, 50)
+# (label, v0, flight): 'walk' = each drone to a random one of its 8 neighbours per slot
+# (revisits: repeats), 'spread' = 8 random distinct cells per slot (k ~ m: the worst case for
+# v0 = 0), 'return' = spread, then the last slot back to the first slot's cells (v0 > 0: 8
+# noise changes at the first rows of L, the worst case for the rank-one updates).
+SLOT_CASES = (('v0=0, walk', 0.0, 'walk'), ('v0=0, spread', 0.0, 'spread'),
+              ('v0=0.5, walk', 0.5, 'walk'), ('v0=0.5, return', 0.5, 'return'))
 
 
 def grid_shape(n):
@@ -150,6 +165,100 @@ def run_row(n, m, quick):
     return row
 
 
+def slot_flights(h, w, slots, flight, rng):
+    """Cells per slot, (slots, SLOT_DRONES)."""
+    n = h * w
+    if flight in ('spread', 'return'):
+        out = np.array([rng.choice(n, SLOT_DRONES, replace=False) for _ in range(slots)])
+        if flight == 'return':
+            out[-1] = out[0]
+        return out
+    row, col = np.divmod(rng.choice(n, SLOT_DRONES, replace=False), w)
+    out = []
+    for _ in range(slots):
+        out.append(row * w + col)
+        step = rng.integers(0, 8, SLOT_DRONES)  # one of the 8 neighbours, bounced off the edge
+        dr = np.array([-1, -1, -1, 0, 0, 1, 1, 1])[step]
+        dc = np.array([-1, 0, 1, -1, 1, -1, 0, 1])[step]
+        row = np.where((row + dr < 0) | (row + dr >= h), row - dr, row + dr)
+        col = np.where((col + dc < 0) | (col + dc >= w), col - dc, col + dc)
+    return np.array(out)
+
+
+def traced_peak_mib(fn):
+    tracemalloc.start()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+    tracemalloc.stop()
+    return peak
+
+
+def slot_row(h, w, v0, flight, seed=0):
+    """One slot bringing the readings to SLOT_READINGS: incremental vs re-solve."""
+    n = h * w
+    row, col = np.divmod(np.arange(n), w)
+    coords = np.column_stack([(col + 0.5) * RES, (row + 0.5) * RES])
+    rng = np.random.default_rng(seed)
+    truth = rng.uniform(0.0, 100.0, n)
+    x_b = truth * rng.uniform(1.0, 1.6, n)
+    params = BlueParams(ALPHA, SLOT_DELTA, v0)
+    seq = SequentialBlue(x_b, coords, params)
+    flights = slot_flights(h, w, SLOT_READINGS // SLOT_DRONES, flight, rng)
+    y = truth[flights] + (math.sqrt(v0) * rng.standard_normal(flights.shape) if v0 else 0.0)
+    prev = seq.start()
+    for cells, ppm in zip(flights[:-1], y[:-1]):
+        prev = seq.extend(prev, cells, ppm)
+    cells, ppm = flights[-1], y[-1]
+    all_cells, all_y = flights.reshape(-1), y.reshape(-1)
+    m = all_cells.size
+    groups = [[i] for i in range(m - SLOT_DRONES, m)]
+
+    def incremental():
+        res = seq.extend(prev, cells, ppm)
+        return res, res.counterfactual_means(groups)
+
+    def resolve():
+        res = blue_analysis(x_b, all_cells, all_y, coords, params=params, alpha=None,
+                            delta=None, compute_variance=True)
+        return res, res.counterfactual_means(groups)
+
+    t_inc, (inc, cm_inc) = best_time(incremental, budget=2.0, max_reps=15, min_reps=5)
+    t_re, (ref, cm_ref) = best_time(resolve, budget=2.0, max_reps=5, min_reps=2)
+    scale = float(np.abs(ref.x_a).max())
+    err = max(rel_err(inc.x_a, ref.x_a, scale),
+              rel_err(inc.variance, ref.variance, float((ref.sigma ** 2).max())),
+              rel_err(cm_inc, cm_ref, scale))
+    return dict(v0=v0, n=n, grid=f'{h}x{w}', m=m, k=inc.obs_cells.size, t_inc=t_inc, t_re=t_re,
+                mem_inc=traced_peak_mib(incremental), mem_re=traced_peak_mib(resolve),
+                state=prev._chol.nbytes / 2 ** 20, err=err, fallbacks=seq.refactored)
+
+
+def slot_table(quick):
+    h, w = SLOT_GRID_QUICK if quick else SLOT_GRID
+    print(f'\nper slot: {h}x{w} grid of {RES:g} m cells, delta={SLOT_DELTA}/m, alpha={ALPHA}, '
+          f'{SLOT_DRONES} drones, the slot that brings the readings to {SLOT_READINGS}; 1 BLAS '
+          'thread, best of repeats')
+    header = (f"{'case':>13} {'n':>6} {'m':>5} {'k':>5} | {'sequential':>10} {'re-solve':>9} "
+              f"{'ratio':>6} | {'peak MiB seq':>12} {'re-solve':>8} {'state':>6} | "
+              f"{'max rel err':>11}")
+    print_head(header)
+    rows = []
+    for label, v0, flight in SLOT_CASES:
+        r = slot_row(h, w, v0, flight)
+        rows.append(r)
+        print(f"{label:>13} {r['n']:>6} {r['m']:>5} {r['k']:>5} | {r['t_inc'] * 1e3:10.2f} "
+              f"{r['t_re'] * 1e3:9.2f} {r['t_re'] / r['t_inc']:5.1f}x | {r['mem_inc']:12.1f} "
+              f"{r['mem_re']:8.1f} {r['state']:6.1f} | {r['err']:11.1e}", flush=True)
+        assert r['fallbacks'] == 0, 'the sequential path fell back to re-solving'
+    print('columns: ms per slot: sequential = SequentialBlue.extend (x_a and variance) + the '
+          f'{SLOT_DRONES} counterfactual means; re-solve = blue_analysis of all m readings with '
+          'compute_variance=True + the same means (today\'s per-slot cost); k = distinct cells '
+          'observed; peak MiB = tracemalloc peak of one slot; state = the Cholesky factor '
+          'carried between slots; max rel err = sequential vs re-solve (x_a and means relative '
+          'to max|x_a|, variance to max sigma^2).')
+    return rows
+
+
 def _proc_status_kib(field):
     with open('/proc/self/status') as fh:
         for line in fh:
@@ -192,6 +301,8 @@ def memory_probe(n, m):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='n <= 10000 subset (CI)')
+    ap.add_argument('--slot', action='store_true',
+                    help='only the per-slot table (sequential vs re-solve)')
     ap.add_argument('--mem-probe', nargs=2, type=int, metavar=('N', 'M'), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if threadpool_limits is not None:
@@ -200,6 +311,9 @@ def main(argv=None):
         memory_probe(*args.mem_probe)
         return 0
 
+    if args.slot:
+        slot_targets(slot_table(args.quick))
+        return 0
     ns, ms = (QUICK_N, QUICK_M) if args.quick else (FULL_N, FULL_M)
     print(f"bench_blue {'--quick (reduced subset, n <= 10000)' if args.quick else '(full)'}: "
           f'1 BLAS thread, alpha={ALPHA}, delta={DELTA}/m, v0={V0}, {RES:g} m grid, '
@@ -207,8 +321,7 @@ def main(argv=None):
     header = (f"{'n':>8} {'grid':>10} {'m':>4} | {'x_a':>9} {'x_a+var':>9} | "
               f"{'sk mean':>9} {'sk +std':>9} {'dense':>9} | {'sk/x_a':>7} {'sk+std/var':>10} | "
               f"{'cf extra':>8} {'cf sep':>7} {'cf mean':>8} | {'max rel err':>11}")
-    print(header)
-    print('-' * len(header))
+    print_head(header)
     rows = []
     for n in ns:
         for m in ms:
@@ -266,11 +379,37 @@ def main(argv=None):
                                 f'call in a fresh process = {val:.0f} MiB', val < 2048))
             else:
                 targets.append((f'  {key} = {val:.0f} MiB', val < 2048))
+    targets += slot_targets(slot_table(args.quick), show=False)
+    print_targets(targets)
+    return 0
+
+
+def slot_targets(rows, show=True):
+    """The goal is for the default v0 = 0 (the paper's); v0 > 0 rows are reported beside it."""
+    targets = []
+    for paper in (True, False):
+        worst = max((q for q in rows if (q['v0'] == 0) == paper), key=lambda q: q['t_inc'])
+        size = 'n=1e4' if worst['n'] == 10000 else f"n={worst['n']} (not the target's 1e4)"
+        text = (f"BLUE per slot at {size} with ~1e3 readings, v0{'=0' if paper else '>0'}"
+                f"{' <= 20 ms' if paper else ' (not a target)'}: {worst['t_inc'] * 1e3:.1f} ms "
+                f"(worst case, m={worst['m']} k={worst['k']}; re-solve "
+                f"{worst['t_re'] * 1e3:.0f} ms, {worst['t_re'] / worst['t_inc']:.0f}x)")
+        targets.append((text, worst['t_inc'] <= 0.020 if paper else None))
+    if show:
+        print_targets(targets)
+    return targets
+
+
+def print_head(header):
+    print(header)
+    print('-' * len(header))
+
+
+def print_targets(targets):
     print('\ntargets:')
     for text, ok in targets:
         mark = '   ' if ok is None else ('ok ' if ok else 'MISS')
         print(f'  [{mark}] {text}')
-    return 0
 
 
 if __name__ == '__main__':

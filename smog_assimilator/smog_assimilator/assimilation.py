@@ -4,7 +4,9 @@ so the two give the same numbers for the same readings.
 
 Slot protocol (docs/architecture.md): step 0 assimilates the readings at the start cells and has no
 reward; every step t >= 1 adds the readings of the drones that moved in slot t, recomputes
-x_a_t from all readings so far, and rewards the slot from x_a_{t-1} and x_a_t.
+x_a_t from all readings so far, and rewards the slot from x_a_{t-1} and x_a_t. "Recomputes" is
+an update of x_a_{t-1}'s factorisation by the slot's readings (sequential.SequentialBlue), not
+a re-solve: the same numbers to rounding at a fraction of the cost.
 """
 from __future__ import annotations
 
@@ -15,8 +17,9 @@ import numpy as np
 from smog_common.mission import MissionConfig
 
 from . import credit
-from .blue import BlueParams, blue_analysis, newest_groups
+from .blue import BlueParams, newest_groups
 from .credit import BIASES
+from .sequential import SequentialBlue
 
 SCHEMES = ('equal_split', 'difference', 'difference_bounded', 'gt_equal_split', 'gt_difference')
 
@@ -95,6 +98,7 @@ class Assimilation:
         self.n_drones = int(n_drones)
         self.config = config
         self.params = BlueParams(alpha=config.alpha, delta=config.delta, v0=config.v0)
+        self._seq = SequentialBlue(self.x_b, self.coords, self.params)
         self.mae_background = (None if self.truth is None
                                else float(np.mean(np.abs(self.truth - self.x_b))))
         self.reset()
@@ -106,6 +110,7 @@ class Assimilation:
         self.step = -1
         self.x_a = None
         self.result: SlotResult | None = None
+        self._blue = self._seq.start()  # the BLUE of the readings so far
 
     @property
     def observed_cells(self) -> np.ndarray:
@@ -121,7 +126,7 @@ class Assimilation:
         return credit.team_reward(x_a_prev, x_a, bias=self.config.bias)
 
     def assimilate(self, step: int, cells, ppm, sensed) -> SlotResult:
-        """Add this step's readings and run BLUE on all readings of the episode.
+        """Add this step's readings and update BLUE to all readings of the episode.
 
         cells, ppm, sensed: (N,) per drone; drones with sensed False (landed, lost) add
         nothing and their cell/ppm entries are ignored. Steps come in order 0, 1, 2, ...
@@ -138,18 +143,14 @@ class Assimilation:
         log_cells = self._cells + [cells[idx].astype(np.int64)]
         log_ppm = self._ppm + [ppm[idx]]
         log_drone = self._drone + [idx]
-        all_cells = np.concatenate(log_cells)
-        all_ppm = np.concatenate(log_ppm)
-
         # Difference rewards drop each drone's reading of this slot (none if it did not sense).
         groups = newest_groups(np.concatenate(log_drone),
                                np.repeat(np.arange(step + 1), [c.size for c in log_cells]),
                                drones=range(self.n_drones), step=step)
         rewarding = step > 0
         need_full = rewarding and self.config.scheme == 'gt_difference'
-        res = blue_analysis(self.x_b, all_cells, all_ppm, self.coords, self.config.alpha,
-                            self.config.delta, self.config.v0, params=self.params,
-                            groups=groups if need_full else None, compute_variance=True)
+        res = self._seq.extend(self._blue, log_cells[-1], log_ppm[-1],
+                               groups=groups if need_full else None)
         x_a = res.x_a
         if not rewarding:
             team = float('nan')
@@ -168,6 +169,7 @@ class Assimilation:
                 r_minus = np.full(self.n_drones, team)
             rewards = self._split(team, r_minus, sensed)
         self._cells, self._ppm, self._drone = log_cells, log_ppm, log_drone
+        self._blue = res
         self.step = step
         self.x_a = x_a
         self.result = SlotResult(step=step, x_a=x_a, variance=res.variance, team_reward=team,

@@ -39,6 +39,9 @@ b removes whole cells; partly removed merged cells (a cell keeps some of its rea
 noise/mean change at that cell and are folded in with a Woodbury step, so the result equals
 a re-solve on the reduced (re-merged) observation set. The mean of x_a^{-b}, all the reward
 needs, costs O(k) per group once s = C[o, :] sigma is known (accumulated in the same pass).
+
+Slot after slot, sequential.SequentialBlue updates this factorisation with each slot's new
+readings instead of re-solving (same numbers to rounding).
 """
 
 from __future__ import annotations
@@ -113,6 +116,10 @@ class BlueParams:
     def sigma(self, x_b: np.ndarray) -> np.ndarray:
         """Background-error std per cell: max(alpha |x_b|, sigma_floor)."""
         return np.maximum(self.alpha * np.abs(x_b), self.sigma_floor)
+
+    def noise_base(self, counts: np.ndarray, sigma_o: np.ndarray) -> np.ndarray:
+        """Normalised noise of merged cells before the jitter floor: v0 / (count sigma_o^2)."""
+        return self.v0 / (counts * sigma_o ** 2)
 
 
 # ----------------------------------------------------------------------------- correlation
@@ -236,7 +243,12 @@ class _GridCorr:
         _, _, ra, rb, ca, cb = tile
         r, c = np.divmod(obs, self.width)
         windows = sliding_window_view(self.table, (rb - ra, cb - ca))
-        return windows[ra - r + self.height - 1, ca - c + self.width - 1].reshape(obs.size, -1)
+        return windows[ra - r + self.height - 1, ca - c + self.width - 1].reshape(
+            obs.size, (rb - ra) * (cb - ca))
+
+    def rows(self, obs):
+        """C[o, :] (k, n)."""
+        return self.block(obs, (0, self.n, 0, self.height, 0, self.width))
 
 
 class _PointCorr:
@@ -265,6 +277,9 @@ class _PointCorr:
     def block(self, obs, tile):
         a, b = tile[0], tile[1]
         return self._corr(self.coords[obs], self.coords[a:b])
+
+    def rows(self, obs):
+        return self._corr(self.coords[obs], self.coords)
 
 
 # ------------------------------------------------------------------------------- validation
@@ -321,6 +336,7 @@ class BlueResult:
         self._w = w
         self._s = s
         self._variance = None
+        self._q = None
         self._cf_groups = None
         self._cf = None
 
@@ -339,15 +355,14 @@ class BlueResult:
     @property
     def variance(self) -> np.ndarray:
         if self._variance is None:
-            if self.obs_cells.size == 0:
-                self._variance = self.sigma ** 2
-            else:
-                _, _, q = _sweep(self._corr, self.obs_cells, self.sigma, None, False,
-                                 self._linv(), self.params.chunk_elems)
-                self._set_variance(q)
+            _, _, q = _sweep(self._corr, self.obs_cells, self.sigma, None, False, self._linv(),
+                             self.params.chunk_elems)
+            self._set_variance(q)
         return self._variance
 
     def _set_variance(self, q):
+        """q = diag(C[:, o] A^-1 C[o, :]); kept unclipped for sequential updates."""
+        self._q = q
         # 1 - q can dip below 0 by rounding at observed cells when v0 = 0: clip.
         self._variance = self.sigma ** 2 * np.clip(1.0 - q, 0.0, None)
 
@@ -395,7 +410,7 @@ class BlueResult:
         eye[every, np.arange(every.size)] = 1.0
         Z = cho_solve((self._chol, True), eye, check_finite=False)
         sigma_o = self.sigma[self.obs_cells]
-        v0, jitter = self.params.v0, self.jitter_used
+        jitter = self.jitter_used
         for b, (g, (cells, local, removed)) in enumerate(zip(groups, touched)):
             if g.size == 0:
                 continue
@@ -406,7 +421,8 @@ class BlueResult:
             y_removed = np.bincount(local, weights=self._y[g], minlength=cells.size)[part]
             ybar_new = (self.obs_counts[kept] * self._ybar[kept] - y_removed) / left[part]
             dd = (ybar_new - self._ybar[kept]) / sigma_o[kept]
-            e = np.maximum(v0 / (left[part] * sigma_o[kept] ** 2), jitter) - self._noise[kept]
+            e = (np.maximum(self.params.noise_base(left[part], sigma_o[kept]), jitter)
+                 - self._noise[kept])
             noisier = e > 0
             # Removing a cell = infinite noise there; a noise increase e is Woodbury with
             # 1/e. Both enter as (D + A^-1_UU) with D = 0 (removed) or 1/e (noisier).
@@ -438,7 +454,7 @@ class BlueResult:
         safe = np.maximum(left, 1)
         dd = np.where(left > 0, (count * self._ybar[j] - self._y[g]) / safe - self._ybar[j],
                       0.0) / sigma_j
-        e = np.where(left > 0, np.maximum(self.params.v0 / (safe * sigma_j ** 2),
+        e = np.where(left > 0, np.maximum(self.params.noise_base(safe, sigma_j),
                                           self.jitter_used) - self._noise[j], np.inf)
         # Removed cell (e = inf): t = w_j / A^-1_jj; noisier cell: t = (w_j + dd A^-1_jj) /
         # (1/e + A^-1_jj); unchanged noise (e = 0): t = 0.
@@ -483,6 +499,35 @@ def _minus(x_a, sigma, P):
     P *= -sigma
     P += x_a
     return P
+
+
+def _analyse(res, x_b, groups, linv=None, want_s=True, extra=None):
+    """Fill res.x_a (and s, q, the groups' counterfactual maps) from its factorisation (chol,
+    w) in one _sweep. extra: more (k, p) weight columns for the same pass; returns their
+    rows extra^T C[o, :] (p, n), or None."""
+    weights = [_flush_small(res._w[:, None].copy())]
+    if groups is not None:
+        res._cf_groups = res._groups(groups)
+        weights.append(res._cf_weights(res._cf_groups))
+    head = sum(wt.shape[1] for wt in weights)
+    if extra is not None:
+        weights.append(extra)
+    P, s, q = _sweep(res._corr, res.obs_cells, res.sigma, np.column_stack(weights), want_s,
+                     linv, res.params.chunk_elems, res.method)
+    res.x_a = x_b + res.sigma * P[0]
+    if want_s:
+        res._s = s
+    if q is not None:
+        res._set_variance(q)
+    if groups is not None:
+        res._cf = _minus(res.x_a, res.sigma, P[1:head])
+    return None if extra is None else P[head:]
+
+
+def _merge(inverse, y, k):
+    """Merged observations: (count, mean reading) per distinct cell."""
+    counts = np.bincount(inverse, minlength=k)
+    return counts, np.bincount(inverse, weights=y, minlength=k) / np.maximum(counts, 1)
 
 
 def _sweep(corr, obs, sigma, weights, want_s, linv, chunk_elems, method='auto'):
@@ -591,36 +636,25 @@ def blue_analysis(x_b, cells, y, coords, alpha, delta, v0=0.0, *,
     sigma = params.sigma(x_b)
 
     # Merge repeated cells: mean reading, noise v0 / count.
-    obs, inverse, counts = np.unique(cells, return_inverse=True, return_counts=True)
-    ybar = np.bincount(inverse, weights=y, minlength=obs.size) / np.maximum(counts, 1)
+    obs, inverse = np.unique(cells, return_inverse=True)
+    counts, ybar = _merge(inverse, y, obs.size)
     common = dict(params=params, method=method, sigma=sigma, corr=corr, obs_cells=obs,
                   obs_counts=counts, obs_inverse=inverse, y=y, ybar=ybar, grid=grid)
     if obs.size == 0:
         res = BlueResult(x_a=x_b.copy(), noise=np.zeros(0), chol=np.zeros((0, 0)),
                          w=np.zeros(0), s=np.zeros(0), jitter_used=params.jitter, **common)
+        res._set_variance(np.zeros(n))
         if groups is not None:
             res._cf_groups = res._groups(groups)
             res._cf = np.tile(res.x_a, (len(res._cf_groups), 1))
         return res
 
     sigma_o = sigma[obs]
-    chol, noise, jit = factor(corr.oo(obs), params.v0 / (counts * sigma_o ** 2), params.jitter)
+    chol, noise, jit = factor(corr.oo(obs), params.noise_base(counts, sigma_o), params.jitter)
     d = (ybar - x_b[obs]) / sigma_o
     w = cho_solve((chol, True), d, check_finite=False)
     res = BlueResult(x_a=None, noise=noise, chol=chol, w=w, s=None, jitter_used=jit, **common)
-
-    weights = _flush_small(w[:, None].copy())
-    if groups is not None:
-        res._cf_groups = res._groups(groups)
-        weights = np.column_stack([weights, res._cf_weights(res._cf_groups)])
-    linv = res._linv() if compute_variance else None
-    P, s, q = _sweep(corr, obs, sigma, weights, True, linv, params.chunk_elems, method)
-    res.x_a = x_b + sigma * P[0]
-    res._s = s
-    if q is not None:
-        res._set_variance(q)
-    if groups is not None:
-        res._cf = _minus(res.x_a, sigma, P[1:])
+    _analyse(res, x_b, groups, linv=res._linv() if compute_variance else None)
     return res
 
 
