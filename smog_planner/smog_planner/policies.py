@@ -22,15 +22,14 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
-from smog_assimilator.blue import BlueParams, factor
+from smog_assimilator.blue import BlueParams
 from smog_common.grid import Grid
-from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.kinematics import Fleet
 
 from .observation import encode_observations, encode_state
 from .params import MODE_PARAMS
+from .posterior import GridPosterior
 
 __all__ = [
     'TeamView', 'view_from_state', 'view_from_env', 'Policy', 'RandomNavigation', 'Lawnmower',
@@ -40,8 +39,9 @@ __all__ = [
 
 POLICY_NAMES = tuple(MODE_PARAMS)   # the modes of the policy node that are policies here
 
-# Dense n x n posterior covariance: 10^4 cells is already ~0.8 GB per matrix.
-GREEDY_MAX_N = 10_000
+# The most cells a greedy drone re-scores exactly when rounding leaves them close to its
+# best (one pass over the posterior's factor each); 2 on average on the default grid.
+GREEDY_EXACT_MAX = 64
 
 
 def _frozen(a, dtype, name, shape=None):
@@ -319,15 +319,22 @@ class GreedyVariance(Policy):
     only on where they were taken: the policy needs x_b (for sigma), not x_a.
 
     Same model as smog_assimilator.blue: B = S C S with S = diag(BlueParams.sigma(x_b)),
-    C = exp(-delta d), observations of one cell merged (noise v0 / count), factored by
-    blue.factor (the same jittered Cholesky blue_analysis uses), so a v0 = 0 reading is scored
+    C = exp(-delta d), observations of one cell merged (noise v0 / count, floored at the
+    jitter, which is raised where blue.factor would raise it), so a v0 = 0 reading is scored
     exactly as blue_analysis would assimilate it.
     Distances flown do not enter the score (classical greedy); budgets only act through the
     legal-action mask. Ties go to the lowest cell index.
 
-    Cost: the dense n x n posterior; per slot a k x k Cholesky of the k distinct observed
-    cells, O(n^2 k) to form P, then O(n^2) per drone. Memory O(n^2); grids over
-    GREEDY_MAX_N = 10 000 cells are refused.
+    Cost (posterior.GridPosterior, on the grid's structure): the posterior is C - U^T U
+    with one row per reading, kept between the slots of an episode, so a reading costs two
+    passes over U and one FFT convolution, O(m n + n log n) for m readings so far, and a
+    slot's picks that the next slot reads are not computed again. Memory 2 m n + 2 m^2
+    floats, never n^2 (over posterior.POSTERIOR_MAX_BYTES a mission is refused). The
+    scores are running sums, good to ~1e-6 of themselves late in an episode where sigma
+    spans orders of magnitude; the cells their rounding bound leaves close to a drone's
+    best (up to GREEDY_EXACT_MAX) are re-scored as sums of squares, as exact as the dense
+    posterior was. The picks are the dense greedy's, except where its own rounding decided
+    (between cells already read when v0 = 0, whose gains it had to ~1e-3 only).
     """
 
     name = 'greedy_variance'
@@ -336,48 +343,30 @@ class GreedyVariance(Policy):
     def __init__(self, alpha: float, delta: float, v0: float = 0.0,
                  sigma_floor: float = BlueParams.sigma_floor):
         self.params = BlueParams(alpha=alpha, delta=delta, v0=v0, sigma_floor=sigma_floor)
-        self._corr: dict = {}
+        self._post: GridPosterior | None = None
 
-    def _correlation(self, grid: Grid) -> np.ndarray:
-        if grid.n > GREEDY_MAX_N:
-            raise ValueError(f'GreedyVariance keeps the dense {grid.n} x {grid.n} posterior '
-                             f'covariance; grids over {GREEDY_MAX_N} cells are refused')
-        if grid not in self._corr:
-            c = correlation_matrix(grid.coords, self.params.delta)
-            c.setflags(write=False)
-            self._corr = {grid: c}
-        return self._corr[grid]
-
-    def _posterior(self, view: TeamView, extra_cells=()):
-        """(Pn, sigma, jitter): Pn = S^-1 P S^-1, the posterior in normalised space."""
+    def _sigma(self, view: TeamView) -> np.ndarray:
         if view.x_b is None:
             raise ValueError('GreedyVariance needs the background x_b in the TeamView')
-        C = self._correlation(view.grid)
         # x_b as a policy node receives it (float32), so both paths score the same numbers.
-        sigma = self.params.sigma(np.asarray(view.x_b, dtype=np.float32).astype(np.float64))
+        return self.params.sigma(np.asarray(view.x_b, dtype=np.float32).astype(np.float64))
+
+    def _observed(self, view: TeamView, extra_cells=()) -> GridPosterior:
+        """The posterior after view.observed_cells then extra_cells, all merged."""
+        sigma = self._sigma(view)
+        post = self._post
+        # One posterior per background (an episode's x_b), its rows reused across slots.
+        if post is None or post.grid != view.grid or not np.array_equal(post.sigma, sigma):
+            post = self._post = GridPosterior(view.grid, self.params, sigma)
         cells = np.concatenate([view.observed_cells, np.asarray(extra_cells, np.int64)])
-        obs, counts = np.unique(cells, return_counts=True)
-        if obs.size == 0:
-            return C.copy(), sigma, self.params.jitter
-        L, _, jit = factor(C[np.ix_(obs, obs)], self.params.v0 / (counts * sigma[obs] ** 2),
-                           self.params.jitter)
-        W = solve_triangular(L, C[obs], lower=True, check_finite=False)
-        return C - W.T @ W, sigma, jit
-
-    def _noise(self, sigma, jit):
-        # Normalised noise of one new reading per cell, floored as blue.py floors it.
-        return np.maximum(self.params.v0 / sigma ** 2, jit)
-
-    @staticmethod
-    def _reductions(Pn, s2, noise):
-        # sum_i P_ic^2 / (P_cc + v0) with P = S Pn S: the sigma_c^2 cancels.
-        return (s2 @ (Pn * Pn)) / (np.clip(np.diag(Pn), 0.0, None) + noise)
+        post.observe(cells, view.observed_cells.size)
+        return post
 
     def variance_reductions(self, view: TeamView, extra_cells=()) -> np.ndarray:
         """(n,) drop of the total posterior variance (units of x_b squared) from one more
-        reading at each cell, given view.observed_cells plus extra_cells."""
-        Pn, sigma, jit = self._posterior(view, extra_cells)
-        return self._reductions(Pn, sigma ** 2, self._noise(sigma, jit))
+        reading at each cell, given view.observed_cells plus extra_cells (the fast scores:
+        to ~1e-13 of the episode's largest, the class doc says where that is coarse)."""
+        return self._observed(view, extra_cells).gains()
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
         n, N = view.grid.n, view.n_drones
@@ -385,18 +374,30 @@ class GreedyVariance(Policy):
         movers = [i for i in range(N) if view.action_mask[i, :n].any()]
         if not movers:
             return out
-        Pn, sigma, jit = self._posterior(view)
-        s2, noise = sigma ** 2, self._noise(sigma, jit)
+        post = self._observed(view)
         for i in movers:
-            gain = self._score(view, i, self._reductions(Pn, s2, noise))
-            c = int(np.argmax(np.where(view.action_mask[i, :n], gain, -np.inf)))
+            legal, per = view.action_mask[i, :n], self._per(view, i)
+            score = np.where(legal, post.gains() / per, -np.inf)
+            c = int(np.argmax(score))
+            # The cells that may beat c within the scores' rounding: decided exactly.
+            slack = post.gain_errors() / per
+            close = np.flatnonzero(legal & (score + slack >= score[c] - slack[c]))
+            if close.size > GREEDY_EXACT_MAX:
+                close = np.sort(close[np.argsort(-score[close], kind='stable')]
+                                [:GREEDY_EXACT_MAX])
+            if close.size > 1:
+                exact = post.exact_gains(close) / (per if np.isscalar(per) else per[close])
+                c = int(close[np.argmax(exact)])
             out[i] = c
-            col = Pn[:, c].copy()
-            Pn -= np.outer(col, col) / (max(col[c], 0.0) + noise[c])
+            post.pick(c)
         return out
 
+    def _per(self, view: TeamView, drone: int):
+        """What a drone's gains are divided by to score its moves (1: the gain itself)."""
+        return 1.0
+
     def _score(self, view: TeamView, drone: int, gain: np.ndarray) -> np.ndarray:
-        return gain
+        return gain / self._per(view, drone)
 
 
 class GreedyVariancePerMetre(GreedyVariance):
@@ -411,9 +412,9 @@ class GreedyVariancePerMetre(GreedyVariance):
 
     name = 'greedy_variance_per_m'
 
-    def _score(self, view: TeamView, drone: int, gain: np.ndarray) -> np.ndarray:
+    def _per(self, view: TeamView, drone: int) -> np.ndarray:
         d = view.grid.distances_from(int(view.cells[drone]))
-        return gain / np.maximum(d, view.grid.resolution)
+        return np.maximum(d, view.grid.resolution)
 
 
 # -------------------------------------------------------------------------------- learned

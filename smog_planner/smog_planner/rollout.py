@@ -26,13 +26,18 @@ for the m readings simulated so far, never a (B, n, n) array.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
-from smog_assimilator.blue import BlueParams
+from smog_assimilator.blue import BlueParams, factor
+from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.kinematics import legal_moves
 
 from .policies import GreedyVariancePerMetre, TeamView
 
-__all__ = ['RolloutVariance']
+__all__ = ['RolloutVariance', 'ROLLOUT_MAX_N']
+
+# The futures share the dense n x n posterior: 10^4 cells is already ~0.8 GB per matrix.
+ROLLOUT_MAX_N = 10_000
 
 
 class _Futures:
@@ -92,7 +97,10 @@ class RolloutVariance(GreedyVariancePerMetre):
     """Greedy per metre as the base policy of a rollout over `horizon` slots (this one
     included; 0 = until every budget is spent), over each drone's `candidates` best cells
     by the base policy's score (0 = all). Same model, noise and ties as GreedyVariance;
-    ties between candidates go to the base policy's order."""
+    ties between candidates go to the base policy's order. The futures update the dense
+    n x n posterior (`_posterior`), so grids over ROLLOUT_MAX_N cells are refused; with
+    candidates=1 this is the dense greedy per metre, GreedyVariancePerMetre before
+    posterior.GridPosterior."""
 
     name = 'rollout_variance'
 
@@ -104,6 +112,40 @@ class RolloutVariance(GreedyVariancePerMetre):
             if isinstance(v, bool) or int(v) != v or v < 0:
                 raise ValueError(f'{name} must be an integer >= 0, got {v!r}')
         self.horizon, self.candidates = int(horizon), int(candidates)
+        self._corr: dict = {}
+
+    def _correlation(self, grid) -> np.ndarray:
+        if grid.n > ROLLOUT_MAX_N:
+            raise ValueError(f'RolloutVariance keeps the dense {grid.n} x {grid.n} posterior '
+                             f'covariance; grids over ROLLOUT_MAX_N = {ROLLOUT_MAX_N} cells are '
+                             f'refused (greedy_variance_per_m has no such limit)')
+        if grid not in self._corr:
+            c = correlation_matrix(grid.coords, self.params.delta)
+            c.setflags(write=False)
+            self._corr = {grid: c}
+        return self._corr[grid]
+
+    def _posterior(self, view: TeamView):
+        """(Pn, sigma, jitter): Pn = S^-1 P S^-1, the dense posterior in normalised space
+        (the futures update it in place; the base policy's GridPosterior holds no Pn)."""
+        C = self._correlation(view.grid)
+        sigma = self._sigma(view)
+        obs, counts = np.unique(view.observed_cells, return_counts=True)
+        if obs.size == 0:
+            return C.copy(), sigma, self.params.jitter
+        L, _, jit = factor(C[np.ix_(obs, obs)], self.params.v0 / (counts * sigma[obs] ** 2),
+                           self.params.jitter)
+        W = solve_triangular(L, C[obs], lower=True, check_finite=False)
+        return C - W.T @ W, sigma, jit
+
+    def _noise(self, sigma, jit):
+        # Normalised noise of one new reading per cell, floored as blue.py floors it.
+        return np.maximum(self.params.v0 / sigma ** 2, jit)
+
+    @staticmethod
+    def _reductions(Pn, s2, noise):
+        # sum_i P_ic^2 / (P_cc + v0) with P = S Pn S: the sigma_c^2 cancels.
+        return (s2 @ (Pn * Pn)) / (np.clip(np.diag(Pn), 0.0, None) + noise)
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
         grid, n, N = view.grid, view.grid.n, view.n_drones

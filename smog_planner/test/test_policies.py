@@ -244,13 +244,9 @@ def test_greedy_variance_matches_brute_force_blue(v0):
     assert acts[2] == int(np.argmax(np.where(legal[2], brute3, -np.inf)))
 
 
-def test_greedy_variance_needs_x_b_and_refuses_huge_grids():
-    pol = GreedyVariance(0.3, 0.014)
+def test_greedy_variance_needs_x_b():
     with pytest.raises(ValueError, match='x_b'):
-        pol.joint_actions(_view([0], [1e3]))
-    big = Grid(width=101, height=100)
-    with pytest.raises(ValueError, match='10000 cells'):
-        pol.joint_actions(_view([0], [1e3], x_b=np.ones(big.n), grid=big))
+        GreedyVariance(0.3, 0.014).joint_actions(_view([0], [1e3]))
 
 
 def test_greedy_variance_maps_better_than_random():
