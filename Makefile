@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := help
 ENV := source setup.bash &&
 
-.PHONY: help setup demo mission train test lock clean params bench-blue bench-train bench-plan bench-ros bench-online
+.PHONY: help setup demo mission train test lock clean params bench-blue bench-train bench-plan bench-ros bench-online bench-scale
 
 help:
 	@echo "make demo   - fly the 3-drone mission over ROS 2, write out/demo/ (DEMO_ARGS=...)"
@@ -13,7 +13,7 @@ help:
 	@echo "make setup  - venv with pinned dependencies, mended ROS wheels, built workspace"
 	@echo "make lock   - re-resolve requirements.in into requirements.lock"
 	@echo "make params - regenerate node configs and docs/nodes.md parameter tables from the code"
-	@echo "make bench-blue / bench-train / bench-plan / bench-ros / bench-online - benchmarks (QUICK=1 for the CI-sized run)"
+	@echo "make bench-blue / bench-train / bench-plan / bench-ros / bench-online / bench-scale - benchmarks (QUICK=1 for the CI-sized run)"
 
 setup:
 	@bash tools/setup.sh
@@ -58,3 +58,6 @@ bench-ros: setup
 
 bench-online: setup
 	@$(ENV) nice python smog_bringup/benchmarks/bench_online.py $(BENCH_FLAGS)
+
+bench-scale: setup
+	@$(ENV) nice python smog_bringup/benchmarks/bench_scale.py $(BENCH_FLAGS)

@@ -23,5 +23,6 @@ setup(
     entry_points={'console_scripts': [
         'launch = smog_bringup.launch_main:main',
         'views = smog_bringup.executables:views',
+        'fleet = smog_bringup.executables:fleet',
     ]},
 )

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
     ('smog_planner/benchmarks/bench_plan.py', 'rollout_variance at its defaults', ()),
     ('smog_bringup/benchmarks/bench_ros.py', 'slots/s', ()),
     ('smog_bringup/benchmarks/bench_online.py', 'online training: ', ()),
+    ('smog_bringup/benchmarks/bench_scale.py', 'ROS slots/s', ()),
     ('smog_bringup/benchmarks/online_band.py', 'inside the in-process min..max',
      ('band.csv', 'band.md', 'band.png')),
     ('smog_planner/benchmarks/adapt_plume.py', '| frozen |',

@@ -60,12 +60,49 @@ SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'smog_planner', 'checkpo
 def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     """greedy-shipped: the committed DA-IQL-Cells checkpoint (per-action features, drones
     choosing in turn), computed by each node from the messages as by the team in-process."""
-    seed = 3
     if mode == 'greedy-shipped':
         mode, checkpoint = 'greedy', SHIPPED
-    extra = {'checkpoint': checkpoint} if mode == 'greedy' else {}
-    mission = Mission(n_drones=N, mode=mode, seed=seed, episodes=1, **extra)
+    _flown_as_in_the_env(observer, mode, checkpoint if mode == 'greedy' else None)
+
+
+def test_a_mission_on_another_grid_equals_the_env(observer):
+    """20 x 15 cells of 30 m (neither square nor the paper's), the shipped per-action-feature
+    learner on it, short budgets: every node builds the same grid from its launch arguments."""
+    _flown_as_in_the_env(observer, 'greedy', SHIPPED, budget=300.0, grid_width=20,
+                         grid_height=15, resolution=30.0)
+
+
+def test_a_composed_fleet_of_16_equals_the_env():
+    """Over 8 drones the launch file composes the fleet: the 16 drones and their policies in
+    one process, the same nodes and topics as a process per node."""
+    observer = Observer(16)
     try:
+        _flown_as_in_the_env(observer, 'greedy_variance_per_m', budget=400.0, n_drones=16,
+                             processes={'assimilator', 'views', 'fleet'})
+    finally:
+        observer.close()
+
+
+def test_a_50_by_50_mission_equals_the_env(observer):
+    _flown_as_in_the_env(observer, 'greedy_variance_per_m', budget=300.0, grid_width=50,
+                         grid_height=50, resolution=20.0)
+
+
+def _flown_as_in_the_env(observer, mode, checkpoint=None, budget=2000.0, n_drones=N,
+                         processes=None, **grid):
+    """Fly one episode of `mode` (seed 3) over ROS 2, then the same start cells and actions in
+    one process: the same maps and rewards slot by slot, and the policy nodes, each deciding
+    alone from the messages, chose what the same policy chooses for the whole team.
+    processes: the executables the mission must run, if given."""
+    seed = 3
+    extra = {'checkpoint': checkpoint} if checkpoint else {}
+    mission = Mission(n_drones=n_drones, mode=mode, seed=seed, episodes=1, budget=budget,
+                      **extra, **grid)
+    try:
+        if processes is not None:
+            observer.wait_for(lambda o: o.get('/smog/global_state'), 120, 'the first state')
+            ran = {_cmdline(pid).split()[1].rsplit('/', 1)[-1] for pid in mission.children()}
+            assert ran == processes, ran
         assert mission.wait(180) == 0, mission.output[-4000:]
         observer.wait_for(_done, 10, 'the final global state')
     finally:
@@ -79,19 +116,22 @@ def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     assert [r.step for r in rewards] == list(range(1, len(states)))
     assert all(s.episode == 0 for s in states + rewards)
 
-    # Replay the same start cells and actions in one process: same maps, same rewards.
+    env = SmogParallelEnv(n_drones=n_drones, seed=seed, budgets=budget, **grid)
+    assert all((s.analysis.width, s.analysis.height) == (env.grid.width, env.grid.height)
+               for s in states)
     start = observer.get('/smog/episode_start')[0]
     actions = {}
-    for i in range(N):
+    for i in range(n_drones):
         for w in observer.get(f'/drone_{i}/waypoint'):
-            actions[(w.step, f'drone_{i}')] = 100 if w.land else w.cell
-    env = SmogParallelEnv(n_drones=N, seed=seed)
+            actions[(w.step, f'drone_{i}')] = env.grid.n if w.land else w.cell
     env.reset(options={'start_cells': list(start.start_cells)})
     # The policy nodes, each deciding alone from the messages, chose what the same policy
     # chooses for the whole team in one process.
     policy = make_policy(mode, **({'seed': seed} if mode == 'random' else
                                   {'checkpoint': checkpoint} if mode == 'greedy' else
                                   {'alpha': 0.3, 'delta': 0.014}))
+    if mode == 'greedy':
+        policy.learner.fit_grid(env.grid)
     np.testing.assert_array_equal(map_values(states[0].analysis),
                                   env.assimilation.x_a.astype(np.float32))
     for state, split in zip(states[1:], rewards):

@@ -21,7 +21,7 @@ from smog_common import qos, topics
 from smog_common.atomic import write_atomic
 from smog_common.convert import map_msg, points
 from smog_common.diagnostics import Refusals, diagnostics_msg
-from smog_common.mission import drone_ids, fields_provider, scenario_of_episode
+from smog_common.mission import check_grid, drone_ids, fields_provider, scenario_of_episode
 from smog_common.params import declare
 from smog_common.secure import Security
 from smog_common.spin import run
@@ -129,6 +129,7 @@ class AssimilatorNode(Node):
         (default: the simulator's) gives it and, in simulation, the truth."""
         provider = self.provider
         fields = fields_provider(provider)(self.config, scenario, background)
+        check_grid(fields.grid, self.config.grid, f'the fields of provider {provider!r}')
         if getattr(self, 'grid', fields.grid) != fields.grid:
             raise ValueError(f'scenario {scenario!r} is on another grid')
         self.grid, self.x_b = fields.grid, fields.x_b

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smog_common.mission import MissionConfig
+from smog_common.mission import GRID_DOCS, MissionConfig
 from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
@@ -40,6 +40,9 @@ class AssimilatorParams:
     next_scenario: str = param('', 'a changed plume: from episode switch_episode on, the truth '
                                'and the x_b made from it ("" = none)')
     switch_episode: int = param(0, 'the first episode of next_scenario')
+    grid_width: int = param(_M.grid_width, GRID_DOCS['grid_width'])
+    grid_height: int = param(_M.grid_height, GRID_DOCS['grid_height'])
+    resolution: float = param(_M.resolution, GRID_DOCS['resolution'])
     alpha: float = param(_M.alpha, 'background-error slope: sigma = alpha x_b (BLUE and '
                          'generated backgrounds)')
     delta: float = param(_M.delta, '1/m, error correlation exp(-delta d): 0.50 between 50 m '
@@ -101,4 +104,5 @@ class AssimilatorParams:
         budgets = self.budgets if len(self.budgets) > 1 else self.budgets[0]
         return MissionConfig(n_drones=self.n_drones, budgets=budgets, alpha=self.alpha,
                              delta=self.delta, bias=self.bias, K=self.K, v0=self.v0,
-                             scheme=self.scheme, seed=self.seed)
+                             scheme=self.scheme, seed=self.seed, grid_width=self.grid_width,
+                             grid_height=self.grid_height, resolution=self.resolution)

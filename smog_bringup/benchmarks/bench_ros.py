@@ -24,13 +24,15 @@ from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, run_episode
 
 
-def ros_run(n_drones, episodes, seed, security=True):
+def ros_run(n_drones, episodes, seed, security=True, what='bench-ros', **arguments):
+    """(slots, their seconds, wall s, start cells per episode) of a mission flown with random
+    navigation, or as `arguments` (launch arguments) say."""
     states, starts = [], {}
     rclpy.init()
     wall = fly_or_exit(
         {'n_drones': n_drones, 'mode': 'random', 'episodes': episodes, 'seed': seed,
-         'viewers': 1, 'security': 'true' if security else 'false'}, timeout=600,
-        what='bench-ros', observe=[
+         'viewers': 1, 'security': 'true' if security else 'false', **arguments},
+        timeout=1800, what=what, observe=[
             (GlobalState, '/smog/global_state',
              lambda m: states.append((time.perf_counter(), m.episode, m.step))),
             (EpisodeStart, '/smog/episode_start',

@@ -17,6 +17,9 @@ assimilator:
     background: ""             # x_b: "" = made from the scenario (alpha, delta, bias, K, seed), else a field file
     next_scenario: ""          # a changed plume: from episode switch_episode on, the truth and the x_b made from it ("" = none)
     switch_episode: 0          # the first episode of next_scenario
+    grid_width: 10             # cells of the mission's grid west to east (a field file's grid must be it)
+    grid_height: 10            # cells of the mission's grid south to north
+    resolution: 50.0           # m between neighbouring cell centres (the cell size)
     alpha: 0.3                 # background-error slope: sigma = alpha x_b (BLUE and generated backgrounds)
     delta: 0.014               # 1/m, error correlation exp(-delta d): 0.50 between 50 m neighbours
     bias: over                 # the background's error sign the DA reward assumes: over, under, none

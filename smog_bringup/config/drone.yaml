@@ -6,6 +6,9 @@
     scenario: ""           # the truth field it senses: "" = FFT07 trial-28 surrogate, fft07:wind_from=DEG, plume:train|heldout:K, or a field file (CSV x_m,y_m,ppm or .npz)
     next_scenario: ""      # a changed plume: the field it senses from episode switch_episode on ("" = none)
     switch_episode: 0      # the first episode of next_scenario
+    grid_width: 10         # cells of the mission's grid west to east (a field file's grid must be it)
+    grid_height: 10        # cells of the mission's grid south to north
+    resolution: 50.0       # m between neighbouring cell centres (the cell size)
     speed: 5.0             # m/s, constant flight speed V
     hover_s: 5.0           # s hovering to sense after each move
     time_scale: 0.0        # 0 = as fast as possible, 1 = real time, 0.1 = ten times faster

@@ -14,7 +14,10 @@
     signing_key: ""                 # MAVLink 2 signing key (64 hex digits or a passphrase); "" = unsigned
     install_signing_key: false      # send the key to the vehicle (SETUP_SIGNING) first: only over a trusted link
     source_system: 245              # the bridge's MAVLink system id
-    scenario: ""                    # the field the default sensor samples: "" = FFT07 surrogate, fft07:wind_from=DEG, plume:train|heldout:K, or a field file; its grid is the map
+    scenario: ""                    # the field the default sensor samples: "" = FFT07 surrogate, fft07:wind_from=DEG, plume:train|heldout:K, or a field file (on the mission's grid)
+    grid_width: 10                  # cells of the mission's grid west to east (a field file's grid must be it)
+    grid_height: 10                 # cells of the mission's grid south to north
+    resolution: 50.0                # m between neighbouring cell centres (the cell size)
     sensor: field                   # sensor source: field (the scenario at the reported position), or a plugin of entry-point group smog.sensors
     sensor_noise_std: 0.0           # ppm, noise of the field sensor
     seed: 0                         # the mission seed: drone i draws noise stream i of it

@@ -6,6 +6,9 @@
     mode: greedy_variance_per_m  # greedy_variance_per_m (variance reduction per metre, the best on the default mission: docs/results), rollout_variance (greedy per metre looking ahead, rollout.py), greedy (C51 from checkpoint), random, lawnmower, greedy_variance, train (online C51 training, online.py)
     checkpoint: ""               # C51 checkpoint file, required by mode greedy
     n_drones: 3                  # the mission's fleet size: mode greedy refuses at start a checkpoint made for another (0 = not checked)
+    grid_width: 10               # cells of the mission's grid west to east (a field file's grid must be it): mode greedy refuses at start a fixed-action checkpoint made for another grid
+    grid_height: 10              # cells of the mission's grid south to north
+    resolution: 50.0             # m between neighbouring cell centres (the cell size)
     seed: 0                      # the mission seed: joint random choices are drawn from (seed, episode, step)
     epsilon: 0.0                 # exploration of the greedy policy
     alpha: 0.3                   # greedy_variance*: the BLUE model the assimilator uses

@@ -10,13 +10,18 @@
 # Jazzy's launch has no loop action (for/for_each came after Jazzy), so each drone is a group
 # enabled while its index is below n_drones. Its nodes are written once, in the first group
 # (YAML anchors &drone, &sitl, &bridge, &policy); every group only sets drone_id and index.
+# A fleet of any size runs composed instead: smog_bringup's fleet hosts the same drone and
+# policy nodes in one process (the last node below).
 launch:
 - arg:
     name: n_drones
     default: '3'
-    description: Number of drones; each is a simulator and a policy
-    choice: [{value: '1'}, {value: '2'}, {value: '3'}, {value: '4'},
-             {value: '5'}, {value: '6'}, {value: '7'}, {value: '8'}]
+    description: Number of drones; each is a simulator and a policy (over 8, composed by fleet:=auto)
+- arg:
+    name: fleet
+    default: auto
+    description: 'How the drones and policies run: processes (a process per node, up to 8 drones), composed (all in one process, any number; vehicle:=sim), auto (processes up to 8 drones, else composed)'
+    choice: [{value: auto}, {value: processes}, {value: composed}]
 - arg:
     name: mode
     default: greedy_variance_per_m
@@ -107,6 +112,18 @@ launch:
     default: '0'
     description: The first episode of next_scenario
 - arg:
+    name: grid_width
+    default: '10'
+    description: "The mission's grid: cells west to east (the scenario is made on it; a field file's grid must be it)"
+- arg:
+    name: grid_height
+    default: '10'
+    description: "The mission's grid: cells south to north"
+- arg:
+    name: resolution
+    default: '50.0'
+    description: "The mission's grid: m between neighbouring cell centres (the map is grid_width x grid_height cells of this size, its SW corner at map_origin)"
+- arg:
     name: steps
     default: '0'
     description: 'Stop once this many training slots are done (0: stop after episodes)'
@@ -153,6 +170,10 @@ launch:
     default: $(env SMOG_KEYSTORE '')
     description: "The mission keystore (python -m smog_common.keystore create DIR --drones N); '' with security: smog's launcher makes a fresh one for the launch"
 
+- let:
+    name: composed
+    value: "$(eval '\"$(var fleet)\" == \"composed\" or (\"$(var fleet)\" == \"auto\" and $(var n_drones) > 8)')"
+
 # Parameter values made of substitutions are typed by YAML rules: "'$(var x)'" keeps a string
 # a string (mode:=1, a numeric checkpoint name), float() keeps a double a double (time_scale:=1).
 - node:
@@ -178,6 +199,9 @@ launch:
     - {name: scenario, value: "'$(var scenario)'"}
     - {name: next_scenario, value: "'$(var next_scenario)'"}
     - {name: switch_episode, value: $(var switch_episode)}
+    - {name: grid_width, value: $(var grid_width)}
+    - {name: grid_height, value: $(var grid_height)}
+    - {name: resolution, value: "$(eval 'float($(var resolution))')"}
     - {name: seed, value: $(var seed)}
     - {name: silence_s, value: "$(eval 'float($(var silence_s))')"}
     - {name: slot_timeout_s, value: "$(eval 'float($(var slot_timeout_s))')"}
@@ -202,7 +226,7 @@ launch:
     - {name: keystore, value: "'$(var keystore)'"}
 
 - group:
-    if: "$(eval '$(var n_drones) > 0')"
+    if: "$(eval '$(var n_drones) > 0 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_0}
     - let: {name: drone_index, value: '0'}
@@ -221,6 +245,9 @@ launch:
         - {name: scenario, value: "'$(var scenario)'"}
         - {name: next_scenario, value: "'$(var next_scenario)'"}
         - {name: switch_episode, value: $(var switch_episode)}
+        - {name: grid_width, value: $(var grid_width)}
+        - {name: grid_height, value: $(var grid_height)}
+        - {name: resolution, value: "$(eval 'float($(var resolution))')"}
         - {name: seed, value: $(var seed)}
         - {name: security, value: $(var security)}
         - {name: keystore, value: "'$(var keystore)'"}
@@ -231,6 +258,7 @@ launch:
           --instance $(eval '$(var sitl_instance_base) + $(var drone_index)')
           --home-cell $(var drone_index) --speedup $(var sitl_speedup)
           --map-origin $(var map_origin) --binary=$(var sitl_binary)
+          --grid-width $(var grid_width) --grid-height $(var grid_height) --resolution $(var resolution)
         name: $(var drone_id)_sitl
         output: log
     - node: &bridge
@@ -247,6 +275,9 @@ launch:
         - {name: altitude_m, value: "$(eval '10.0 + 3.0 * $(var drone_index)')"}  # apart in height
         - {name: map_origin, value: $(var map_origin)}
         - {name: scenario, value: "'$(var scenario)'"}
+        - {name: grid_width, value: $(var grid_width)}
+        - {name: grid_height, value: $(var grid_height)}
+        - {name: resolution, value: "$(eval 'float($(var resolution))')"}
         - {name: seed, value: $(var seed)}
         - {name: security, value: $(var security)}
         - {name: keystore, value: "'$(var keystore)'"}
@@ -267,6 +298,9 @@ launch:
         - {name: candidates, value: $(var candidates)}
         - {name: checkpoint, value: "'$(var checkpoint)'"}
         - {name: n_drones, value: $(var n_drones)}
+        - {name: grid_width, value: $(var grid_width)}
+        - {name: grid_height, value: $(var grid_height)}
+        - {name: resolution, value: "$(eval 'float($(var resolution))')"}
         - {name: seed, value: $(var seed)}
         - {name: budget, value: "$(eval 'float($(var budget))')"}
         - {name: preset, value: "'$(var preset)'"}
@@ -278,7 +312,7 @@ launch:
         - {name: keystore, value: "'$(var keystore)'"}
 
 - group:
-    if: "$(eval '$(var n_drones) > 1')"
+    if: "$(eval '$(var n_drones) > 1 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_1}
     - let: {name: drone_index, value: '1'}
@@ -289,7 +323,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 2')"
+    if: "$(eval '$(var n_drones) > 2 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_2}
     - let: {name: drone_index, value: '2'}
@@ -300,7 +334,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 3')"
+    if: "$(eval '$(var n_drones) > 3 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_3}
     - let: {name: drone_index, value: '3'}
@@ -311,7 +345,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 4')"
+    if: "$(eval '$(var n_drones) > 4 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_4}
     - let: {name: drone_index, value: '4'}
@@ -322,7 +356,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 5')"
+    if: "$(eval '$(var n_drones) > 5 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_5}
     - let: {name: drone_index, value: '5'}
@@ -333,7 +367,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 6')"
+    if: "$(eval '$(var n_drones) > 6 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_6}
     - let: {name: drone_index, value: '6'}
@@ -344,7 +378,7 @@ launch:
     - node: *policy
 
 - group:
-    if: "$(eval '$(var n_drones) > 7')"
+    if: "$(eval '$(var n_drones) > 7 and not $(var composed)')"
     children:
     - let: {name: drone_id, value: drone_7}
     - let: {name: drone_index, value: '7'}
@@ -353,3 +387,40 @@ launch:
     - executable: *sitl
     - node: *bridge
     - node: *policy
+
+# fleet:=composed: every drone's simulator and policy in one process (smog_bringup/fleet_node.py),
+# with the parameters of both nodes above (each hosted node declares its own).
+- node:
+    if: "$(eval '$(var composed) and \"$(var vehicle)\" == \"sim\"')"
+    pkg: smog_bringup
+    exec: fleet
+    exec_name: fleet
+    args: --drones $(var n_drones)
+    output: screen
+    on_exit: shutdown  # its policies: a drone without one would stall every slot
+    param:
+    - from: $(find-pkg-share smog_bringup)/config/drone.yaml
+    - from: $(find-pkg-share smog_bringup)/config/policy.yaml
+    - {name: time_scale, value: "$(eval 'float($(var time_scale))')"}
+    - {name: scenario, value: "'$(var scenario)'"}
+    - {name: next_scenario, value: "'$(var next_scenario)'"}
+    - {name: switch_episode, value: $(var switch_episode)}
+    - {name: grid_width, value: $(var grid_width)}
+    - {name: grid_height, value: $(var grid_height)}
+    - {name: resolution, value: "$(eval 'float($(var resolution))')"}
+    - {name: mode, value: "'$(var mode)'"}
+    - {name: alpha, value: "$(eval 'float($(var alpha))')"}
+    - {name: delta, value: "$(eval 'float($(var delta))')"}
+    - {name: horizon, value: $(var horizon)}
+    - {name: candidates, value: $(var candidates)}
+    - {name: checkpoint, value: "'$(var checkpoint)'"}
+    - {name: n_drones, value: $(var n_drones)}
+    - {name: seed, value: $(var seed)}
+    - {name: budget, value: "$(eval 'float($(var budget))')"}
+    - {name: preset, value: "'$(var preset)'"}
+    - {name: scheme, value: "'$(var scheme)'"}
+    - {name: run_dir, value: "'$(var run_dir)'"}
+    - {name: checkpoint_every, value: $(var checkpoint_every)}
+    - {name: init_checkpoint, value: "'$(var init_checkpoint)'"}
+    - {name: security, value: $(var security)}
+    - {name: keystore, value: "'$(var keystore)'"}

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import math
 import os
 import shutil
 import signal
@@ -49,6 +50,7 @@ import time
 import yaml
 
 from smog_common import keystore, topics
+from smog_common.mission import grid_size
 from smog_planner.policies import POLICY_NAMES
 
 from . import launch_main, launcher, replay, report
@@ -75,7 +77,8 @@ def parse_args(argv=None):
     p.add_argument('--seed', type=int, default=0, help='mission seed (default 0)')
     p.add_argument('--out', default=os.path.join('out', 'demo'),
                    help='output folder (default out/demo)')
-    p.add_argument('--drones', type=int, default=3, help='fleet size, 1-8 (default 3)')
+    p.add_argument('--drones', type=int, default=3, help='fleet size (default 3); over 8 the '
+                   'drones and policies run composed, in one process (sim only)')
     p.add_argument('--checkpoint', default='', help='C51 checkpoint for --mode greedy')
     p.add_argument('--time-scale', type=float, default=0.0,
                    help='simulated seconds per wall-clock second; 0 = as fast as possible '
@@ -95,6 +98,11 @@ def parse_args(argv=None):
                    help='--vehicle sitl: drone i is SITL instance base + i (default 0)')
     p.add_argument('--budget', type=float, default=None,
                    help='flight budget per drone, m (default: the launch file\'s, 2000)')
+    p.add_argument('--grid', type=grid_size, default=None, metavar='WIDTHxHEIGHT',
+                   help='the mission\'s grid in cells (default: the launch file\'s, 10x10); '
+                   'the scenario is made on it')
+    p.add_argument('--resolution', type=float, default=None, metavar='M',
+                   help='m between cell centres (default: the launch file\'s, 50)')
     p.add_argument('--quiet', action='store_true', help="don't stream the nodes' output")
     p.add_argument('--keystore', default='', help='the mission keystore (default: a fresh one '
                    'in OUT/keystore, made for the run; python -m smog_common.keystore)')
@@ -103,8 +111,10 @@ def parse_args(argv=None):
     a = p.parse_args(argv)
     if a.episodes < 1:
         p.error('--episodes must be >= 1')
-    if not 1 <= a.drones <= 8:
-        p.error('--drones must be 1..8 (the launch file has 8 drone groups)')
+    if a.drones < 1:
+        p.error('--drones must be >= 1')
+    if a.drones > 8 and a.vehicle == 'sitl':
+        p.error('--vehicle sitl flies a process per drone, up to 8 (--drones)')
     if a.mode == 'greedy' and not a.checkpoint:
         p.error('--mode greedy (the learned policy) needs --checkpoint FILE')
     if a.time_scale < 0 or a.timeout <= 0:
@@ -115,6 +125,8 @@ def parse_args(argv=None):
         p.error('--stall-s must be > 0')
     if a.budget is not None and not a.budget > 0:
         p.error('--budget must be > 0')
+    if a.resolution is not None and not (math.isfinite(a.resolution) and a.resolution > 0):
+        p.error('--resolution must be > 0 m')
     if a.vehicle == 'sitl' and a.time_scale:
         p.error('--time-scale is the simulated drones\'; SITL runs at its own speedup (10)')
     return a
@@ -129,6 +141,10 @@ def launch_arguments(args) -> dict:
         arguments['checkpoint'] = os.path.abspath(args.checkpoint)
     if args.budget is not None:
         arguments['budget'] = args.budget
+    if args.grid is not None:
+        arguments.update(grid_width=args.grid[0], grid_height=args.grid[1])
+    if args.resolution is not None:
+        arguments['resolution'] = args.resolution
     if args.vehicle == 'sitl':
         arguments.update(vehicle='sitl', sitl_instance_base=args.sitl_instance_base,
                          sitl_binary=os.path.abspath(args.sitl_binary) if args.sitl_binary

@@ -2,3 +2,4 @@
 from smog_common.entry import node
 
 views = node('smog_bringup.views_node')
+fleet = node('smog_bringup.fleet_node')

@@ -37,6 +37,7 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from types import SimpleNamespace
 from typing import Optional
 
 from smog_common import topics
@@ -205,6 +206,16 @@ def _georeference(out: str, tape: report.Tape, recording: report.Recording,
     return said
 
 
+def _grid(params: dict):
+    """The mission's grid of the assimilator's recorded parameters; None (the default grid,
+    or any field file's) for a recording made before the grid was a parameter."""
+    from smog_common.mission import mission_grid
+    names = ('grid_width', 'grid_height', 'resolution')
+    if not all(k in params for k in names):
+        return None
+    return mission_grid(SimpleNamespace(**{k: params[k] for k in names}))
+
+
 def write_report(recording_path: str, out: str,
                  warn: Callable[[str], None] = lambda line: None,
                  keystore: Optional[str] = None) -> dict:
@@ -230,7 +241,7 @@ def write_report(recording_path: str, out: str,
         warn(f'{tape.damage}; reporting the {tape.read} message(s) read before it')
     mission, params, facts = _describe(tape, warn)
     try:
-        scenario = scenario_from(params['scenario'] or '')
+        scenario = scenario_from(params['scenario'] or '', _grid(params))
     except (OSError, ValueError) as exc:
         raise ReplayError(f"the mission's scenario {params['scenario']!r}: {exc}") from None
     recording = report.collect(tape.messages, scenario.grid,

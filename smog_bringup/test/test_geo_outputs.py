@@ -267,3 +267,32 @@ def test_a_recording_without_a_map_origin_is_placed_at_the_launch_default(record
                         "the launch file's default (the recording names none)")
     assert summary['files'] == {'recording': 'mission.mcap', 'summary': 'summary.json',
                                 'maps': 'maps.png', 'convergence': 'convergence.png'}
+
+
+# ------------------------------------------------------------ the mission's grid
+
+def _on_grid(tmp_path, grid_params):
+    """test_report's one-episode recording, with the grid parameters of the mission."""
+    field = save_field(tmp_path / 'field.npz', Scenario(R.GRID, R.TRUTH, 'synthetic'))
+    params = {**R.PARAMS, 'scenario': str(field), 'seed': 4, **grid_params}
+    mission = {k: v for k, v in R.MISSION.items() if k != 'scenario'} | {
+        'map_origin': [-35.36, 149.16, 584.0]}
+    return R._write(tmp_path / 'mission.mcap', R._mission(0),
+                    [(replay.MISSION, replay.mission_record(mission, params))],
+                    [(replay.RUN, replay.run_record(R.RUN_FACTS))])
+
+
+def test_the_report_is_made_on_the_missions_grid(tmp_path):
+    grid = {'grid_width': R.GRID.width, 'grid_height': R.GRID.height,
+            'resolution': R.GRID.resolution}
+    summary = replay.write_report(str(_on_grid(tmp_path, grid)), str(tmp_path / 'out'))
+    assert summary['episodes'] and summary['georeference']['files']
+    with rasterio.open(tmp_path / 'out' / 'analysis.tif') as tif:
+        assert (tif.width, tif.height, tif.res) == (3, 2, (10.0, 10.0))
+
+
+def test_a_recording_whose_field_is_not_on_its_grid_is_refused(tmp_path):
+    path = _on_grid(tmp_path, {'grid_width': 10, 'grid_height': 10, 'resolution': 50.0})
+    with pytest.raises(replay.ReplayError, match="on a grid of 3 x 2 cells of 10 m; the "
+                       "mission's is 10 x 10 cells of 50 m"):
+        replay.write_report(str(path), str(tmp_path / 'out'))

@@ -378,7 +378,8 @@ def smog_prefix(tmp_path, monkeypatch):
             '/**:\n  ros__parameters: {}\n')
     for pkg, exe in (('smog_assimilator', 'assimilator'), ('smog_drone_sim', 'drone'),
                      ('smog_drone_sim', 'mavlink_bridge'), ('smog_drone_sim', 'sitl'),
-                     ('smog_planner', 'policy'), ('smog_bringup', 'views')):
+                     ('smog_planner', 'policy'), ('smog_bringup', 'views'),
+                     ('smog_bringup', 'fleet')):
         (root / 'lib' / pkg).mkdir(parents=True, exist_ok=True)
         (root / 'lib' / pkg / exe).write_text('#!/bin/sh\n')
         (root / 'lib' / pkg / exe).chmod(0o755)
@@ -411,17 +412,20 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
                                 'run_dir': '', 'scenario': '', 'next_scenario': '',
                                 'switch_episode': 0, 'silence_s': 10.0,
                                 'slot_timeout_s': 120.0, 'journal': '', 'viewers': 0,
-                                'alpha': 0.3, 'delta': 0.014, 'security': True, 'keystore': ''}
+                                'alpha': 0.3, 'delta': 0.014, 'security': True, 'keystore': '',
+                                'grid_width': 10, 'grid_height': 10, 'resolution': 50.0}
     assert params(specs[4]) == {'drone_id': 'drone_1', 'time_scale': 2.0, 'scenario': '',
                                 'next_scenario': '', 'switch_episode': 0, 'seed': 7,
-                                'security': True, 'keystore': ''}
+                                'security': True, 'keystore': '', 'grid_width': 10,
+                                'grid_height': 10, 'resolution': 50.0}
     assert params(specs[5]) == {'drone_id': 'drone_1', 'mode': 'greedy_variance_per_m',
                                 'checkpoint': '123', 'n_drones': 2, 'seed': 7, 'alpha': 0.3,
                                 'delta': 0.014, 'horizon': 10, 'candidates': 16,
                                 'budget': 2000.0, 'preset': 'quick', 'scheme': 'difference',
                                 'run_dir': '',
                                 'checkpoint_every': 1000, 'init_checkpoint': '',
-                                'security': True, 'keystore': ''}
+                                'security': True, 'keystore': '', 'grid_width': 10,
+                                'grid_height': 10, 'resolution': 50.0}
     assert specs[4].cmd[1:8] == ['--ros-args', '-r', '__node:=drone', '-r', '__ns:=/drone_1',
                                  '--params-file',
                                  str(smog_prefix / 'share/smog_bringup/config/drone.yaml')]
@@ -430,11 +434,12 @@ def test_mission_resolves_per_drone_groups(smog_prefix, tmp_path):
 def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     description = LaunchDescription(str(MISSION))
     assert [a.name for a in description.arguments] == [
-        'n_drones', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
+        'n_drones', 'fleet', 'mode', 'checkpoint', 'time_scale', 'episodes', 'seed', 'silence_s',
         'slot_timeout_s', 'journal', 'alpha', 'delta', 'horizon', 'candidates', 'viewers',
         'vehicle', 'budget',
         'sitl_binary', 'sitl_speedup',
         'sitl_instance_base', 'map_origin', 'scenario', 'next_scenario', 'switch_episode',
+        'grid_width', 'grid_height', 'resolution',
         'steps', 'eval_every', 'eval_episodes', 'run_dir', 'preset', 'scheme',
         'checkpoint_every', 'init_checkpoint', 'views', 'security', 'keystore']
     specs = description.resolve(params_dir=str(tmp_path))
@@ -448,8 +453,12 @@ def test_mission_defaults_and_bounds(smog_prefix, tmp_path):
     assert (eval_every([]), eval_every(['mode:=train']),
             eval_every(['mode:=train', 'eval_every:=250'])) == (0, 1000, 250)
     assert len(description.resolve(['views:=false'], params_dir=str(tmp_path))) == 7
-    with pytest.raises(LaunchError, match="'n_drones' provided value '9' is not valid"):
-        description.resolve(['n_drones:=9'])
+    # Over 8 drones the fleet is composed: one process for all drones and policies.
+    composed = description.resolve(['n_drones:=9'], params_dir=str(tmp_path))
+    assert [s.name for s in composed] == ['assimilator-1', 'views-2', 'fleet-3']
+    assert composed[2].cmd[1:3] == ['--drones', '9']
+    with pytest.raises(LaunchError, match="'fleet' provided value 'one' is not valid"):
+        description.resolve(['fleet:=one'])
 
 
 def test_mission_with_sitl_vehicles(smog_prefix, tmp_path):
@@ -462,7 +471,8 @@ def test_mission_with_sitl_vehicles(smog_prefix, tmp_path):
         'drone_1_sitl-6', 'drone_1_bridge-7', 'drone_1_policy-8']
     assert specs[5].cmd == [str(smog_prefix / 'lib/smog_drone_sim/sitl'), '--instance', '4',
                             '--home-cell', '1', '--speedup', '10', '--map-origin',
-                            '[-35.363261,149.16523,584.0]', '--binary=']
+                            '[-35.363261,149.16523,584.0]', '--binary=', '--grid-width', '10',
+                            '--grid-height', '10', '--resolution', '50.0']
     assert (specs[5].output, specs[5].node_name) == ('log', None)
     bridge = {k: v for c in specs[6].params.values()
               for k, v in c['/drone_1/drone']['ros__parameters'].items()}

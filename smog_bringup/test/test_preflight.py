@@ -68,3 +68,29 @@ def test_a_keystore_problem_is_one_line_for_every_node(tmp_path):
     keystore.create(str(tmp_path / 'keys'), 2)
     assert preflight.problems(LaunchDescription.from_file(
         MISSION, ['n_drones:=2', f'keystore:={tmp_path}/keys'], params_dir=str(tmp_path))) == []
+
+
+def test_a_fleet_of_any_size_is_composed_and_checked_like_its_processes(tmp_path):
+    assert problems(tmp_path, 'n_drones:=12') == []
+    assert problems(tmp_path, 'n_drones:=2', 'fleet:=composed') == []
+    found = problems(tmp_path, 'n_drones:=12', 'fleet:=composed', 'time_scale:=-1.0',
+                     'mode:=foo')
+    # One line each, naming the fleet process once (it hosts all 24 nodes).
+    assert [line.rsplit(' (', 1)[1] for line in found] == ['fleet-3)', 'fleet-3)'], found
+    assert found[0].startswith('time_scale must be >= 0') and "mode 'foo'" in found[1]
+
+
+@pytest.mark.parametrize('args,started', [(('n_drones:=12', 'fleet:=processes'), 8),
+                                          (('n_drones:=12', 'vehicle:=sitl'), 0)])
+def test_a_fleet_the_launch_cannot_start_is_refused_with_the_reason(tmp_path, args, started):
+    (line,) = {line.rsplit(' (', 1)[0] for line in problems(tmp_path, *args)}
+    assert line.startswith(f'n_drones 12, but the launch starts {started} drone(s)'), line
+
+
+def test_a_fleet_the_machine_cannot_host_is_refused_with_the_reason(tmp_path, monkeypatch):
+    monkeypatch.setattr(preflight, 'memory_available_mb', lambda: 500.0)
+    assert problems(tmp_path, 'n_drones:=3') == []   # 7 processes, ~420 MB
+    (line,) = problems(tmp_path, 'n_drones:=8', 'fleet:=processes')
+    assert line.startswith('the mission needs about 1080 MB (18 processes, 8 drones), more '
+                           'than the 500 MB'), line
+    assert problems(tmp_path, 'n_drones:=8', 'fleet:=composed') == []

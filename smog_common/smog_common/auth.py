@@ -17,10 +17,12 @@ forger's are taken as if it were not there.
 """
 from __future__ import annotations
 
+import hashlib
 import importlib
 import operator
 import struct
 import time
+from collections import OrderedDict
 
 import numpy as np
 from nacl.exceptions import BadSignatureError
@@ -152,6 +154,28 @@ class Signer:
         return msg
 
 
+# The signatures this process found good lately, (public key, signature) -> a digest of what
+# they signed: every node of a composed fleet checks each global state, and the first one's
+# check stands for the rest (the same bytes under the same signature). A few suffice: the
+# nodes check a message within moments of each other.
+_GOOD: OrderedDict = OrderedDict()
+_GOOD_MAX = 64
+
+
+def _verifies(key, signed: bytes, signature: bytes) -> bool:
+    memo, digest = (bytes(key), signature), hashlib.blake2b(signed, digest_size=32).digest()
+    if _GOOD.get(memo) == digest:
+        return True
+    try:
+        key.verify(signed, signature)
+    except (BadSignatureError, ValueError):   # ValueError: not 64 bytes
+        return False
+    _GOOD[memo] = digest
+    if len(_GOOD) > _GOOD_MAX:
+        _GOOD.popitem(last=False)
+    return True
+
+
 class Verifier:
     """Judges the auth field of messages taken from topics, against a trust file."""
 
@@ -173,9 +197,7 @@ class Verifier:
         if not trust.may_speak(a.signer, topic):
             return Verdict('unauthenticated', f'{a.signer} may not publish on {topic} '
                            f'(only {trust.speakers(topic)} may)')
-        try:
-            trust.keys[a.signer].verify(canonical(topic, msg), bytes(a.signature))
-        except (BadSignatureError, ValueError):   # ValueError: not 64 bytes
+        if not _verifies(trust.keys[a.signer], canonical(topic, msg), bytes(a.signature)):
             return Verdict('unauthenticated', f'the signature of {a.signer} does not verify '
                            '(altered, or signed with another key)')
         key = (a.signer, topic)

@@ -61,6 +61,10 @@ class Grid:
     def n(self) -> int:
         return self.width * self.height
 
+    def describe(self) -> str:
+        """'20 x 15 cells of 30 m': how messages name a grid."""
+        return f'{self.width} x {self.height} cells of {self.resolution:g} m'
+
     @property
     def shape(self) -> tuple[int, int]:
         """(height, width): reshaping a cell-ordered (n,) array by this gives row 0 = south."""

@@ -3,6 +3,7 @@ background was made and what BLUE assumes of it, the reward scheme, and the per-
 random choices. The one source of the mission's defaults."""
 from __future__ import annotations
 
+import argparse
 import math
 import numbers
 from collections.abc import Callable
@@ -27,6 +28,9 @@ class MissionConfig:
     budgets: B_max per drone (m), a scalar for all. alpha/delta/bias/K: how the background
     was made, and what BLUE assumes of it. scheme: credit assignment (see Assimilation).
     seed: the background's seed (one simulated map per mission, as in the paper).
+    grid_width, grid_height, resolution: the mapped area, `grid` (the paper's 10 x 10
+    detectors 50 m apart by default). Generated scenarios are made on it; a field file
+    brings its own grid, which must be this one (check_grid).
     """
 
     n_drones: int = 3
@@ -41,6 +45,9 @@ class MissionConfig:
     hover: float = 5.0
     sensor_noise: float = 0.0
     seed: int = 0
+    grid_width: int = 10
+    grid_height: int = 10
+    resolution: float = 50.0
 
     def __post_init__(self):
         # Every node and the env build one: a mission out of range is refused where it is
@@ -64,10 +71,62 @@ class MissionConfig:
             raise ValueError(f'bias must be one of {", ".join(BIAS_MODES)}, got {self.bias!r}')
         if isinstance(self.K, bool) or not isinstance(self.K, numbers.Integral) or self.K < 1:
             raise ValueError(f'K (simulations averaged into x_b) must be >= 1, got {self.K!r}')
+        for name in ('grid_width', 'grid_height'):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+                raise ValueError(f'{name} must be a whole number of cells >= 1, got {v!r}')
+        _in_range('resolution', self.resolution, 0.0, math.inf, 'm between cell centres')
+        if self.n_drones > self.grid_width * self.grid_height:
+            raise ValueError(f'n_drones ({self.n_drones}) must not exceed the grid\'s '
+                             f'{self.grid_width * self.grid_height} cells (distinct start cells)')
+
+    @property
+    def grid(self) -> Grid:
+        """The mission's grid: ENU origin (0, 0) at its south-west corner."""
+        return Grid(int(self.grid_width), int(self.grid_height), float(self.resolution))
 
     def budget_array(self) -> np.ndarray:
         b = np.broadcast_to(np.asarray(self.budgets, dtype=np.float64), (self.n_drones,))
         return b.copy()
+
+
+def check_grid(grid: Grid, mission: Grid, what: str) -> None:
+    """Refuse `what` (a field: its name) on another grid than the mission's: the same width,
+    height and resolution (a field file may keep its own origin, e.g. UTM metres). 1 mm of
+    spacing is the same: what a CSV field's grid lines may be off by (plume.load_field)."""
+    if (grid.width, grid.height) != (mission.width, mission.height) or \
+            not math.isclose(grid.resolution, mission.resolution, rel_tol=1e-9, abs_tol=1e-3):
+        raise ValueError(f"{what} is on a grid of {grid.describe()}; the mission's is "
+                         f'{mission.describe()} (set grid_width, grid_height and resolution '
+                         f"to the file's)")
+
+
+def mission_grid(params) -> Grid:
+    """The grid of a node's parameters grid_width, grid_height, resolution, refused out of
+    range as MissionConfig refuses it (with the parameter's name)."""
+    return MissionConfig(n_drones=1, grid_width=params.grid_width,
+                         grid_height=params.grid_height, resolution=params.resolution).grid
+
+
+def grid_size(text: str) -> tuple[int, int]:
+    """(width, height) of a command line's --grid WIDTHxHEIGHT (argparse type: '20x15')."""
+    w, sep, h = text.strip().lower().partition('x')
+    try:
+        size = (int(w), int(h))
+        if not sep or min(size) < 1:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected WIDTHxHEIGHT, whole numbers of cells >= 1 '
+                                         f'(e.g. 20x15), got {text!r}') from None
+    return size
+
+
+# The grid parameters' docs, shared by every node that takes them.
+GRID_DOCS = {
+    'grid_width': "cells of the mission's grid west to east (a field file's grid must be it)",
+    'grid_height': "cells of the mission's grid south to north",
+    'resolution': 'm between neighbouring cell centres (the cell size)',
+}
 
 
 def _in_range(name, value, low, high, why, low_open=True):

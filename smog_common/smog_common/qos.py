@@ -13,6 +13,7 @@ import time
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                     reliability=ReliabilityPolicy.RELIABLE,
@@ -62,3 +63,17 @@ def wait_acked(publishers, timeout_s: float) -> bool:
         left = max(deadline - time.monotonic(), 0.0)
         acked = pub.wait_for_all_acked(Duration(seconds=left)) and acked
     return acked
+
+
+_decoded: dict = {}   # message class -> (the bytes, the message) last decoded
+
+
+def decode(raw: bytes, kind):
+    """The message of class `kind` that raw (serialized) bytes hold; RuntimeError if they are
+    none. The same bytes again (the nodes of one process each receive every state) give the
+    same message object back, decoded once: its readers must not change it."""
+    last = _decoded.get(kind)
+    if last is None or last[0] != raw:
+        last = _decoded[kind] = (raw, deserialize_message(raw, kind))
+    return last[1]
+

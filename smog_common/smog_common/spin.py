@@ -31,33 +31,43 @@ _WAKE_S = 0.1
 
 
 def run(node_class, args=None) -> None:
+    """Run one node of `node_class` until SIGINT or its `done`."""
+    run_nodes(lambda: [node_class()], node_class.__name__, args)
+
+
+def run_nodes(make, name: str, args=None, executor=SingleThreadedExecutor) -> None:
+    """Run the nodes `make()` builds in one executor (composition: one process hosts many),
+    until SIGINT or every node is `done`; `name` labels a refusal of their parameters."""
     # A node still running when the launcher escalates to SIGTERM is stuck: say where (every
     # thread's stack, on stderr), then die as SIGTERM does.
     faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
-    # Until the node is built, Ctrl-C interrupts whatever it waits for.
+    # Until the nodes are built, Ctrl-C interrupts whatever they wait for.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    node = None
+    nodes = []
     stop = threading.Event()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            node = node_class()
+            nodes = make()
         except (ValueError, OSError, ParameterException) as e:  # bad parameters or files
-            print(f'[FATAL] [{node_class.__name__}]: {e}', file=sys.stderr)
+            print(f'[FATAL] [{name}]: {e}', file=sys.stderr)
             raise SystemExit(1) from None
         signal.signal(signal.SIGINT, lambda *_: stop.set())
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not stop.is_set() and not getattr(node, 'done', False):
+        executor = executor()
+        for node in nodes:
+            executor.add_node(node)
+        while rclpy.ok() and not stop.is_set() and \
+                not all(getattr(node, 'done', False) for node in nodes):
             executor.spin_once(timeout_sec=_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None and hasattr(node, 'close'):
-            node.close()
-        if node is None:
+        for node in nodes:
+            if hasattr(node, 'close'):
+                node.close()
+        if not nodes:
             rclpy.try_shutdown()
-    if node is not None:  # spun to its end: leave, not through rcl's teardown (above)
+    if nodes:  # spun to their end: leave, not through rcl's teardown (above)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)

@@ -52,6 +52,8 @@ def test_a_signed_message_verifies_and_its_repeat_too(store):
 def test_any_change_after_signing_breaks_the_signature(store, change):
     v = Verifier(store[1])
     w = _signer(store, '/drone_0/policy').sign('/drone_0/waypoint', _waypoint())
+    # Judged genuine first: its signature stands for the same bytes only (auth._GOOD).
+    assert Verifier(store[1]).judge('/drone_0/waypoint', w).accepted
     if change == 'cell':
         w.cell = 34
     elif change == 'episode':

@@ -9,12 +9,11 @@ import math
 import time
 
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, max_message_bytes, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
-from smog_common.mission import scenario_of_episode
+from smog_common.mission import mission_grid, scenario_of_episode
 from smog_common.params import declare
 from smog_common.spin import run
 from smog_common.state_gate import StateGate, StateIn
@@ -31,16 +30,18 @@ PATIENCE_S = 1.0
 
 
 class DroneNode(Node):
-    def __init__(self):
-        super().__init__('drone')
+    def __init__(self, **options):
+        # options: rclpy Node's (a fleet process names each node's namespace and arguments)
+        super().__init__('drone', **options)
         p = declare(self, DroneParams)
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
         self.time_scale, self.altitude = p.time_scale, p.altitude_m
-        scenario = scenario_from(p.scenario)
+        grid = mission_grid(p)
+        scenario = scenario_from(p.scenario, grid)
         self.scenarios = {p.scenario: scenario.truth}
         self.switch = (p.scenario, p.next_scenario, p.switch_episode)
         if p.next_scenario:
-            changed = scenario_from(p.next_scenario)
+            changed = scenario_from(p.next_scenario, grid)
             if changed.grid != scenario.grid:
                 raise ValueError(f'next_scenario {p.next_scenario!r} is on another grid than '
                                  f'scenario {p.scenario!r}')
@@ -82,7 +83,7 @@ class DroneNode(Node):
             return self.refusals.refuse('oversize', 'global state', f'{len(raw)} bytes, more '
                                         f'than the {limit} of this grid\'s maps')
         try:
-            m = deserialize_message(raw, GlobalState)
+            m = qos.decode(raw, GlobalState)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
             return self.refusals.refuse('invalid', 'global state', str(e))
         # Only a state ahead of the drone is any use to it: the rest is not even checked.

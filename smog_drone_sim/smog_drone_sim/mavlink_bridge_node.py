@@ -14,6 +14,7 @@ from rclpy.node import Node
 
 from smog_common.convert import drone_id_from_namespace, observation_msg
 from smog_common.diagnostics import Refusals, diagnostics_msg
+from smog_common.mission import mission_grid
 from smog_common.params import declare
 from smog_common.spin import run
 from smog_msgs.msg import DroneStatus, EpisodeStart, Waypoint
@@ -46,7 +47,7 @@ class MavlinkBridgeNode(Node):
         super().__init__('mavlink_bridge')
         p = declare(self, BridgeParams)
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
-        scenario = scenario_from(p.scenario)
+        scenario = scenario_from(p.scenario, mission_grid(p))
         self.core = BridgeDrone(self.drone_id, scenario.grid, scenario.truth, p.speed_m_s,
                                 p.sensor_noise_std, p.seed, sensor_source(p.sensor, p),
                                 p.max_sample_age_s)

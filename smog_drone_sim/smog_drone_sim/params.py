@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smog_common.mission import MissionConfig
+from smog_common.mission import GRID_DOCS, MissionConfig, mission_grid
 from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
@@ -41,6 +41,9 @@ class DroneParams:
     next_scenario: str = param('', 'a changed plume: the field it senses from episode '
                                'switch_episode on ("" = none)')
     switch_episode: int = param(0, 'the first episode of next_scenario')
+    grid_width: int = param(_M.grid_width, GRID_DOCS['grid_width'])
+    grid_height: int = param(_M.grid_height, GRID_DOCS['grid_height'])
+    resolution: float = param(_M.resolution, GRID_DOCS['resolution'])
     speed: float = param(_M.speed, 'm/s, constant flight speed V')
     hover_s: float = param(_M.hover, 's hovering to sense after each move')
     time_scale: float = param(0.0, '0 = as fast as possible, 1 = real time, 0.1 = ten times '
@@ -58,6 +61,7 @@ class DroneParams:
         require(self, at_least_0=('switch_episode', 'hover_s', 'time_scale', 'sensor_noise_std',
                                    'seed', 'altitude_m', 'resend_s'),
                  above_0=('speed', 'status_period_s'))
+        mission_grid(self)
 
 
 @dataclass(frozen=True)
@@ -83,8 +87,11 @@ class BridgeParams:
                                       'first: only over a trusted link')
     source_system: int = param(245, 'the bridge\'s MAVLink system id')
     scenario: str = param('', 'the field the default sensor samples: "" = FFT07 surrogate, '
-                          'fft07:wind_from=DEG, plume:train|heldout:K, or a field file; its '
-                          'grid is the map')
+                          'fft07:wind_from=DEG, plume:train|heldout:K, or a field file '
+                          '(on the mission\'s grid)')
+    grid_width: int = param(_M.grid_width, GRID_DOCS['grid_width'])
+    grid_height: int = param(_M.grid_height, GRID_DOCS['grid_height'])
+    resolution: float = param(_M.resolution, GRID_DOCS['resolution'])
     sensor: str = param('field', 'sensor source: field (the scenario at the reported '
                         'position), or a plugin of entry-point group smog.sensors')
     sensor_noise_std: float = param(_M.sensor_noise, 'ppm, noise of the field sensor')
@@ -101,6 +108,7 @@ class BridgeParams:
         require(self, at_least_0=('sensor_noise_std', 'seed', 'resend_s'),
                  above_0=('baud', 'altitude_m', 'speed_m_s', 'arrival_radius_m',
                           'heartbeat_timeout_s', 'status_period_s', 'max_sample_age_s'))
+        mission_grid(self)
         if not 1 <= self.source_system <= 255:
             raise ValueError(f'source_system must be a MAVLink system id 1..255, got '
                              f'{self.source_system!r}')

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from smog_common.grid import Grid
+from smog_common.mission import check_grid
 
 __all__ = [
     'Source', 'Wind', 'Stability', 'Scenario', 'plume_concentration', 'plume_scenario',
@@ -240,15 +241,20 @@ FFT07_SURROGATE_STABILITY = Stability('D', sigma_y0=3.0, sigma_z0=3.0)
 FFT07_TARGETS = {'max': 300.0, 'std': 34.0, 'mean': 14.0}
 
 
-def fft07_surrogate(wind_from_deg: float | None = None) -> Scenario:
+def fft07_surrogate(wind_from_deg: float | None = None, grid: Grid | None = None) -> Scenario:
     """Default scenario: deterministic three-source plume standing in for FFT07 trial 28;
-    wind_from_deg: the same releases under a turned wind (a changed plume)."""
+    wind_from_deg: the same releases under a turned wind (a changed plume).
+
+    grid: where it is sampled (default: the paper's 10 x 10 detectors 50 m apart). The
+    releases are physical positions in the map's metres, not cells: on a larger area the same
+    plume is seen on more cells (most of them far downwind or clean), on a finer grid in more
+    detail; it is calibrated (max, mean, std) on the default grid only."""
     wind = FFT07_SURROGATE_WIND if wind_from_deg is None else \
         dataclasses.replace(FFT07_SURROGATE_WIND, direction_deg=float(wind_from_deg))
     name = 'fft07-trial28-surrogate' + ('' if wind_from_deg is None else
                                         f'-wind{float(wind_from_deg):g}')
     sc = plume_scenario(
-        Grid(10, 10, 50.0), FFT07_SURROGATE_SOURCES, wind,
+        Grid() if grid is None else grid, FFT07_SURROGATE_SOURCES, wind,
         FFT07_SURROGATE_STABILITY, receptor_height=2.0, name=name,
         metadata={'note': 'Gaussian-plume surrogate calibrated to the paper\'s description of '
                           'FFT07 trial 28; not the trial data',
@@ -459,21 +465,25 @@ def save_field(path, scenario: Scenario) -> Path:
     return path
 
 
-def scenario_from(spec: str) -> Scenario:
+def scenario_from(spec: str, grid: Grid | None = None) -> Scenario:
     """A node's `scenario` parameter: '' or 'fft07' for the default surrogate,
     'fft07:wind_from=DEG' for it under another wind direction, 'plume:SEED',
     'plume:train:K' or 'plume:heldout:K' for a plume of the benchmark family (family.py),
-    else a field file."""
+    else a field file.
+
+    grid: the mission's grid (MissionConfig.grid). The generated ones are made on it; a field
+    file defines its own grid, and one that is not the mission's (width, height, resolution)
+    is refused naming both (mission.check_grid). None: the default grid, any file's grid."""
     if spec in ('', 'fft07'):
-        return fft07_surrogate()
+        return fft07_surrogate(grid=grid)
     if spec.startswith('plume:'):
         from .family import family_plume, random_plume  # it builds on this module
         parts = spec.split(':')[1:]
         try:
             if len(parts) == 1:
-                return random_plume(int(parts[0]))
+                return random_plume(int(parts[0]), grid)
             if len(parts) == 2:
-                return family_plume(parts[0], int(parts[1]))
+                return family_plume(parts[0], int(parts[1]), grid)
             raise ValueError('too many fields')
         except ValueError as e:
             raise ValueError(f"scenario {spec!r}: {e} (expected 'plume:SEED' or "
@@ -483,7 +493,10 @@ def scenario_from(spec: str) -> Scenario:
         try:
             if key != 'wind_from':
                 raise ValueError(f'unknown setting {key!r}')
-            return fft07_surrogate(float(value))
+            return fft07_surrogate(float(value), grid)
         except ValueError as e:
             raise ValueError(f"scenario {spec!r}: {e} (expected 'fft07:wind_from=DEG')") from None
-    return load_field(spec)
+    loaded = load_field(spec)
+    if grid is not None:
+        check_grid(loaded.grid, grid, f'field file {spec}')
+    return loaded

@@ -25,11 +25,10 @@ def mission_background(scenario: Scenario, config: MissionConfig) -> np.ndarray:
 
 def mission_fields(config: MissionConfig, scenario: str = '',
                    background: str = '') -> MissionFields:
-    """scenario: '' for the FFT07 surrogate, else a field file (the truth). background: '' to
-    make x_b from the truth as the env does, else a field file (a real model run)."""
-    s = scenario_from(scenario)
-    x_b = mission_background(s, config) if not background else scenario_from(background).truth
-    if x_b.shape != s.truth.shape:
-        raise ValueError(f'background {background!r} has {x_b.size} cells, the scenario '
-                         f'{s.grid.n}')
+    """scenario: '' for the FFT07 surrogate, else a spec of plume.scenario_from (the truth),
+    on the mission's grid (a field file must be on it). background: '' to make x_b from the
+    truth as the env does, else a field file (a real model run) on the same grid."""
+    s = scenario_from(scenario, config.grid)
+    x_b = mission_background(s, config) if not background else \
+        scenario_from(background, config.grid).truth
     return MissionFields(s.grid, x_b, s.truth)

@@ -69,6 +69,8 @@ def _parse(argv):
                    help='the map SW corner LAT,LON,ALT (the bridges\' map_origin)')
     p.add_argument('--home-cell', type=int, default=None, help='start cell (default: I)')
     p.add_argument('--resolution', type=float, default=50.0, help='map cell size, m')
+    p.add_argument('--grid-width', type=int, default=10, help='map cells west to east')
+    p.add_argument('--grid-height', type=int, default=10, help='map cells south to north')
     p.add_argument('--speedup', type=float, default=10.0, help='simulated s per wall s')
     p.add_argument('--model', default='+', help='SITL frame model')
     p.add_argument('--defaults', default=None, help='parameter defaults file (copter.parm)')
@@ -85,7 +87,7 @@ def main(argv=None) -> int:
         if len(origin) != 3:
             raise ValueError(f'--map-origin needs LAT,LON,ALT, got {args.map_origin!r}')
         binary = find_binary(args.binary)
-        grid = Grid(resolution=args.resolution)
+        grid = Grid(args.grid_width, args.grid_height, args.resolution)
         cell = args.instance if args.home_cell is None else args.home_cell
         home = home_of(origin, grid, cell % grid.n)
     except (ValueError, FileNotFoundError) as e:

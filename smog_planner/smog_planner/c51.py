@@ -711,6 +711,33 @@ class BatchedC51:
             else:
                 t.lerp_(p, tau)
 
+    # ---------------------------------------------------------------- another grid
+    def fit_grid(self, grid, path: str = "") -> None:
+        """Act on `grid` (a smog_common Grid: its n cells and land) from now on, to fly it.
+
+        A cell-feature network scores each action with one network shared by the actions:
+        the same weights fly any grid, only the action count changes (here, in place). A
+        fixed-action network (the paper's: an output per cell of the grid it learnt on) flies
+        that grid only; another one (other cells, or, where its metadata names the mission's
+        grid, another width, height or resolution) is refused with a CheckpointError naming
+        `path` and both grids."""
+        n_actions = grid.n + 1
+        if self.cells:
+            self.n_actions, self.obs_dim = n_actions, n_actions * self.config.cell_features
+            return
+        m = self.metadata.get("mission") or {}
+        shape = tuple(m.get(k) for k in ("grid_width", "grid_height", "resolution"))
+        known = None not in shape
+        if n_actions == self.n_actions and (not known or (shape[0], shape[1]) == (
+                grid.width, grid.height) and math.isclose(shape[2], grid.resolution)):
+            return
+        trained = (f"{shape[0]} x {shape[1]} cells of {shape[2]:g} m" if known
+                   else f"{self.n_actions - 1} cells")
+        raise CheckpointError(f"{path or 'the checkpoint'}: a fixed-action C51 network (an "
+                              f"output per cell) for a grid of {trained} cannot fly this "
+                              f"mission's grid of {grid.describe()}: train one on this grid, "
+                              "or fly a per-action-feature learner (train preset cells)")
+
     # ---------------------------------------------------------------- export
     def agent_network(self, i: int, target: bool = False) -> nn.Sequential:
         """A standalone copy of agent i's network as nn.Sequential (Linear/ReLU), e.g. for a

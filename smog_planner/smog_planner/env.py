@@ -19,7 +19,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from smog_assimilator.assimilation import Assimilation, AssimilationConfig
-from smog_common.mission import MissionConfig, drone_ids, random_start_cells
+from smog_common.mission import MissionConfig, check_grid, drone_ids, random_start_cells
 from smog_drone_sim.kinematics import LAND, Fleet
 from smog_drone_sim.plume import Scenario, fft07_surrogate
 from smog_drone_sim.scenario import mission_background
@@ -39,11 +39,14 @@ class SmogParallelEnv(ParallelEnv):
         episode). x_b: a background to use instead of generating one. scenarios: a function
         episode -> Scenario for a plume per episode (e.g. family.episode_plumes), applied at
         every reset; reset(options={'scenario': s}) flies s instead. A scenario's x_b is
-        made from it as the mission says (mission_background).
+        made from it as the mission says (mission_background). The grid is the mission's
+        (config.grid): the default scenario, the FFT07 surrogate, is made on it, and a given
+        one must be on it (a field file's origin may differ).
         """
         self.config = MissionConfig(**{**(config or MissionConfig()).__dict__, **overrides})
         self.scenarios = scenarios
-        self.scenario = scenario or fft07_surrogate()
+        self.scenario = scenario or fft07_surrogate(grid=self.config.grid)
+        check_grid(self.scenario.grid, self.config.grid, f'scenario {self.scenario.name!r}')
         self.grid = self.scenario.grid
         n, N = self.grid.n, self.config.n_drones
         self.x_b = (mission_background(self.scenario, self.config) if x_b is None

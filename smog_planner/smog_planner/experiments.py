@@ -11,6 +11,8 @@
     python -m smog_planner.experiments shipped --preset quick  # the committed checkpoint
     ... --preset paper (the paper's protocol: 1e5 steps, 5 runs)   --out DIR
     ... --workers N (local processes)  |  --ray ADDRESS (a Ray cluster; 'local' starts one)
+    ... --grid 50x40 --resolution 25  (every setting on that grid: its name ends in
+        -grid50x40r25, its plumes and backgrounds are made on it)
 
 Each command writes into --out (default runs/experiments/<command>-<preset>): results.csv
 (one row per method, setting, plume set and seed), summary.csv and summary.md (means with
@@ -57,7 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from smog_common.mission import MissionConfig
+from smog_common.grid import Grid
+from smog_common.mission import MissionConfig, grid_size
 from smog_drone_sim.family import family_plume, family_seeds
 from smog_drone_sim.plume import fft07_surrogate
 
@@ -67,6 +70,8 @@ from .policies import LearnedPolicy, make_policy, run_episode
 from .train_config import CELLS_C51
 
 NOISE_PPM = 1.0
+_M = MissionConfig()
+_GRID_FIELDS = ('grid_width', 'grid_height', 'resolution')
 EVAL_SEED0 = 10_000
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
 REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
@@ -130,10 +135,21 @@ class Setting:
     alpha: float = 0.3
     noise: float = 0.0          # sensor noise std (ppm); BLUE's v0 = noise^2
     plumes: str = 'fft07'       # 'fft07' | 'family'
+    grid_width: int = _M.grid_width     # the mission's grid (--grid, --resolution)
+    grid_height: int = _M.grid_height
+    resolution: float = _M.resolution
 
     def mission(self, scheme: str = 'difference') -> MissionConfig:
         return MissionConfig(n_drones=self.n_drones, budgets=self.budget, alpha=self.alpha,
-                             sensor_noise=self.noise, v0=self.noise ** 2, scheme=scheme)
+                             sensor_noise=self.noise, v0=self.noise ** 2, scheme=scheme,
+                             grid_width=self.grid_width, grid_height=self.grid_height,
+                             resolution=self.resolution)
+
+    def params(self) -> dict:
+        """The setting as its jobs store it: the grid only where it is not the default, so
+        that results stored before the grid was chosen still resume (sweep.run_jobs)."""
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if k not in _GRID_FIELDS or v != getattr(_M, k)}
 
     @property
     def plume_sets(self) -> tuple[str, ...]:
@@ -216,15 +232,32 @@ COMMANDS = {
 }
 
 
+def settings_of(command: str, grid: Grid | None = None) -> list[Setting]:
+    """A command's settings on `grid` (None or the default grid: as committed results name
+    them; another: on it, each name ending in -grid<W>x<H>r<resolution>)."""
+    settings, tag = COMMANDS[command][0](), grid_tag(grid)
+    if not tag:
+        return settings
+    return [dataclasses.replace(s, name=s.name + tag, grid_width=grid.width,
+                                grid_height=grid.height, resolution=grid.resolution)
+            for s in settings]
+
+
+def grid_tag(grid: Grid | None) -> str:
+    """'' for the default grid, else what names its settings and output folder."""
+    return '' if grid is None or grid == _M.grid else \
+        f'-grid{grid.width}x{grid.height}r{grid.resolution:g}'
+
+
 # ------------------------------------------------------------------------------ one job
 def _episodes(setting: Setting, seed: int, count: int):
     """(reset seed, {plume set: scenario}) of the evaluation block of a seed."""
-    out = []
+    out, grid = [], setting.mission().grid
     for j in range(count):
         k = seed * count + j
-        sc = ({'fft07': fft07_surrogate()} if setting.plumes == 'fft07' else
-              {'train': family_plume('train', k % len(family_seeds('train'))),
-               'heldout': family_plume('heldout', k % len(family_seeds('heldout')))})
+        sc = ({'fft07': fft07_surrogate(grid=grid)} if setting.plumes == 'fft07' else
+              {'train': family_plume('train', k % len(family_seeds('train')), grid),
+               'heldout': family_plume('heldout', k % len(family_seeds('heldout')), grid)})
         out.append((EVAL_SEED0 + 100 * seed + j, sc))
     return out
 
@@ -257,7 +290,9 @@ def run_job(job: sweep.Job) -> dict[str, Any]:
         policy = LearnedPolicy(net)
     elif job.method == 'shipped':
         from .c51 import BatchedC51
-        policy = LearnedPolicy(BatchedC51.load(p['checkpoint']))
+        net = BatchedC51.load(p['checkpoint'])
+        net.fit_grid(setting.mission().grid, p['checkpoint'])   # a cell-feature one flies any
+        policy = LearnedPolicy(net)
     else:
         m = setting.mission()
         kw = ({'seed': job.seed} if job.method in ('random', 'lawnmower') else
@@ -310,12 +345,13 @@ def episodes_per_seed(command: str, preset: Preset) -> int:
     return preset.bench_episodes if command in BENCH_COMMANDS else preset.eval_episodes
 
 
-def jobs_for(command: str, preset: Preset, out: str) -> list[sweep.Job]:
-    settings, methods = COMMANDS[command]
+def jobs_for(command: str, preset: Preset, out: str, grid: Grid | None = None
+             ) -> list[sweep.Job]:
+    methods = COMMANDS[command][1]
     jobs = []
-    for s in settings():
+    for s in settings_of(command, grid):
         for m in methods:
-            params = {'setting': dataclasses.asdict(s),
+            params = {'setting': s.params(),
                       'eval_episodes': episodes_per_seed(command, preset)}
             if m == 'shipped':
                 params['checkpoint'] = SHIPPED
@@ -378,9 +414,10 @@ def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
 
 
 def run_command(command: str, preset: str | Preset, out: str | None = None, workers=None,
-                ray_address: str | None = None, log=print) -> dict[str, str]:
+                ray_address: str | None = None, log=print, grid: Grid | None = None
+                ) -> dict[str, str]:
     """Run (or resume) one command's jobs and write its report; returns the files written.
-    preset: a name of PRESETS or a Preset."""
+    preset: a name of PRESETS or a Preset. grid: the missions' grid (default: the paper's)."""
     if command not in COMMANDS:
         raise ValueError(f'unknown experiment {command!r}; choose one of {sorted(COMMANDS)}')
     if not isinstance(preset, Preset):
@@ -388,9 +425,9 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
             raise ValueError(f'unknown preset {preset!r}; choose one of {sorted(PRESETS)}')
         preset = PRESETS[preset]
     preset_name = preset.name
-    out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}')
+    out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}{grid_tag(grid)}')
     os.makedirs(out, exist_ok=True)
-    jobs = jobs_for(command, preset, out)
+    jobs = jobs_for(command, preset, out, grid)
     seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
     log(f'[experiments] {command}, preset {preset_name} ({seeds} seeds, '
         f'{preset.steps} / {preset.cells_steps} training steps, '
@@ -400,7 +437,7 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
     records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,
                              log=log)
     from .experiments_report import write_report
-    return write_report(command, preset, out, records)
+    return write_report(command, preset, out, records, settings_of(command, grid))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -416,6 +453,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     '0 runs in this process)')
     ap.add_argument('--ray', metavar='ADDRESS', help="run the jobs on a Ray cluster ('local' "
                     "starts one on this machine)")
+    ap.add_argument('--grid', type=grid_size, metavar='WIDTHxHEIGHT',
+                    help='every mission on this grid of cells (default 10x10); the settings\' '
+                    'names then end in -grid<W>x<H>r<resolution>')
+    ap.add_argument('--resolution', type=float, help='m between cell centres (default 50)')
     a = ap.parse_args(argv)
     preset = PRESETS[a.preset]
     if a.cells_steps is not None:
@@ -424,7 +465,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         preset = preset.replace(name=f'{preset.name}-cells{a.cells_steps}',
                                 cells_steps=a.cells_steps)
     try:
-        files = run_command(a.command, preset, a.out, a.workers, a.ray)
+        width, height = a.grid or (_M.grid_width, _M.grid_height)
+        grid = MissionConfig(grid_width=width, grid_height=height,
+                             resolution=_M.resolution if a.resolution is None
+                             else a.resolution).grid
+        files = run_command(a.command, preset, a.out, a.workers, a.ray, grid=grid)
     except (ValueError, RuntimeError) as e:
         print(f'experiments: {e}', file=sys.stderr)
         return 2

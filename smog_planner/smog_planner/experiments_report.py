@@ -19,6 +19,7 @@ from .experiments import (
     Preset,
     Setting,
     episodes_per_seed,
+    grid_tag,
     paired_rows,
     result_rows,
 )
@@ -44,8 +45,10 @@ def _order(names, wanted):
     return [m for m in wanted if m in names]
 
 
-def write_report(command: str, preset: Preset, out: str, records: dict[str, dict]
-                 ) -> dict[str, str]:
+def write_report(command: str, preset: Preset, out: str, records: dict[str, dict],
+                 settings: list[Setting] | None = None) -> dict[str, str]:
+    """settings: the command's, as its jobs flew them (default: COMMANDS', the default
+    grid's)."""
     rows = [{'preset': preset.name, **r} for r in result_rows(records)]
     have = {v for v in VALUES if all(np.isfinite(r[v]) for r in rows)}
     have_ref = 'vs_reference' in have
@@ -62,9 +65,12 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     sweep.write_csv(files['paired_csv'], paired)
     settings_fn, methods = COMMANDS[command]
     seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
-    settings = settings_fn()
+    settings = settings_fn() if settings is None else settings
     base, _, cells = preset.name.partition('-cells')
     flag = f' --cells-steps {cells}' if cells else ''
+    grid = settings[0].mission().grid
+    if grid_tag(grid):
+        flag += f' --grid {grid.width}x{grid.height} --resolution {grid.resolution:g}'
     md = [f'# {command} ({preset.name} preset)', '',
           f'Command: `python -m smog_planner.experiments {command} --preset {base}{flag}` '
           f'at commit {_commit()}; {seeds} seeds x {episodes_per_seed(command, preset)} evaluation '

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smog_common.mission import MissionConfig
+from smog_common.mission import GRID_DOCS, MissionConfig, mission_grid
 from smog_common.params import param, require
 from smog_common.secure import KEYSTORE_DOC, SECURITY_DOC
 
@@ -30,6 +30,11 @@ class PolicyParams:
     checkpoint: str = param('', 'C51 checkpoint file, required by mode greedy')
     n_drones: int = param(_M.n_drones, "the mission's fleet size: mode greedy refuses at "
                           'start a checkpoint made for another (0 = not checked)')
+    # The policies plan on the grid of the states they get; these check a checkpoint at start.
+    grid_width: int = param(_M.grid_width, GRID_DOCS['grid_width'] + ': mode greedy refuses '
+                            'at start a fixed-action checkpoint made for another grid')
+    grid_height: int = param(_M.grid_height, GRID_DOCS['grid_height'])
+    resolution: float = param(_M.resolution, GRID_DOCS['resolution'])
     seed: int = param(_M.seed, 'the mission seed: joint random choices are drawn from '
                       '(seed, episode, step)')
     epsilon: float = param(0.0, 'exploration of the greedy policy')
@@ -69,12 +74,21 @@ class PolicyParams:
         require(self, at_least_0=('seed', 'resend_s', 'checkpoint_every', 'n_drones', 'horizon',
                                   'candidates'),
                 above_0=('threads', 'max_cells'))
-        self.mission(1)   # the mission's own ranges: alpha, delta, the budget, ...
+        self.mission(1)   # the mission's own ranges: alpha, delta, the budget, the grid, ...
 
     def mission(self, n_drones: int) -> MissionConfig:
         return MissionConfig(n_drones=n_drones, budgets=self.budget, alpha=self.alpha,
                              delta=self.delta, bias=self.bias, v0=self.v0, scheme=self.scheme,
-                             seed=self.seed)
+                             seed=self.seed, grid_width=self.grid_width,
+                             grid_height=self.grid_height, resolution=self.resolution)
+
+    def fit(self, policy):
+        """The policy (make_policy's for this mode) on the mission's grid: a learned one is
+        fitted to it (BatchedC51.fit_grid; a fixed-action checkpoint for another grid is
+        refused, CheckpointError). The node and the launcher's preflight both do this."""
+        if self.mode == 'greedy':
+            policy.learner.fit_grid(mission_grid(self), self.checkpoint)
+        return policy
 
     def policy_kwargs(self) -> dict:
         return {k: getattr(self, k) for k in MODE_PARAMS.get(self.mode, ())}

@@ -24,7 +24,6 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from smog_assimilator.blue import BlueParams
 from smog_common import qos, topics
@@ -53,15 +52,19 @@ REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible',
 
 
 class PolicyNode(Node):
-    def __init__(self):
-        super().__init__('policy')
+    def __init__(self, policies=make_policy, **options):
+        # policies: the policy factory (a fleet process shares one, shared.SharedPolicies);
+        # options: rclpy Node's (a fleet process names each node's namespace and arguments).
+        super().__init__('policy', **options)
         p = declare(self, PolicyParams)
         self.drone_id = drone_id_from_namespace(self.get_namespace(), p.drone_id)
         self.mode, self.params = p.mode, p
         self.training = self.mode == 'train'
         # Online training builds its learner at the first state with the background (it
         # needs the fleet's size and x_b for the atoms' support).
-        self.policy = None if self.training else make_policy(self.mode, **p.policy_kwargs())
+        self.policy = None if self.training else policies(self.mode, **p.policy_kwargs())
+        if self.policy is not None:   # a checkpoint for another grid is refused at start
+            p.fit(self.policy)
         self.online = None
         self.pairing = None
         self.turn = None       # a ready state waiting for the picks of the drones before it
@@ -115,7 +118,7 @@ class PolicyNode(Node):
                                         f'{limit} of {maps} map(s) of {self.gate.max_cells_now} '
                                         'cells')
         try:
-            msg = deserialize_message(raw, kind)
+            msg = qos.decode(raw, kind)
         except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
             return self.refusals.refuse('invalid', what, str(e))
         self.security.take(topic, msg, what, handle)

@@ -405,14 +405,15 @@ class Setup:
         os.makedirs(cfg.out, exist_ok=True)
         torch.set_num_threads(int(cfg.threads))
         seeds = list(range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes))
-        plumes = episode_plumes(cfg.scenario, cfg.mission.seed)
+        grid = cfg.mission.grid
+        plumes = episode_plumes(cfg.scenario, cfg.mission.seed, grid)
         if plumes is None:
-            scenario = scenario_from(cfg.scenario)
+            scenario = scenario_from(cfg.scenario, grid)
             env, eval_env = (SmogParallelEnv(cfg.mission, scenario) for _ in range(2))
             eval_scenarios, x_b = None, env.x_b
         else:  # a plume per training episode; evaluated on the held-out plumes
             env = SmogParallelEnv(cfg.mission, plumes(0), scenarios=plumes)
-            eval_scenarios = [family_plume("heldout", j % len(family_seeds("heldout")))
+            eval_scenarios = [family_plume("heldout", j % len(family_seeds("heldout")), grid)
                               for j in range(len(seeds))]
             eval_env = SmogParallelEnv(cfg.mission, eval_scenarios[0])
             # the atoms cover the family's typical return: sigma over many plumes' x_b
@@ -437,7 +438,7 @@ class Setup:
         cfg, m, c = self.cfg, self.cfg.mission, self.c51
         log(f"[train] preset {cfg.preset}: mission n_drones={m.n_drones} budgets={m.budgets} m "
             f"alpha={m.alpha} delta={m.delta} /m bias={m.bias} K={m.K} v0={m.v0} scheme={m.scheme} "
-            f"sensor_noise={m.sensor_noise} seed={m.seed}; "
+            f"sensor_noise={m.sensor_noise} seed={m.seed} grid {m.grid.describe()}; "
             f"MAE(x_b)={self.eval_env.assimilation.mae_background:.4f} ppm")
         log(f"[train] C51 lr={c.lr:g} batch={c.batch_size} buffer={c.buffer_capacity} "
             f"gamma={c.gamma} target_update={c.target_update_period} atoms={c.n_atoms} "

@@ -16,6 +16,7 @@ from typing import Any, Optional
 import numpy as np
 
 from smog_assimilator.assimilation import BIASES, SCHEMES
+from smog_common.mission import grid_size
 
 from .checkpoint import CheckpointError, write_atomic
 from .train import (
@@ -123,6 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--delta", type=float, help="correlation decay (1/m)")
     g.add_argument("--bias", choices=BIASES)
     g.add_argument("--mission-seed", type=int, help="the background's seed")
+    g.add_argument("--grid", type=grid_size, metavar="WIDTHxHEIGHT",
+                   help="the mission's grid in cells (default 10x10)")
+    g.add_argument("--resolution", type=float, help="m between cell centres (default 50)")
     g.add_argument("--scenario", help="the truth field: '' (FFT07 surrogate), "
                    "'fft07:wind_from=DEG', 'plume:train|heldout:K', 'plume:train' (a "
                    "training plume per episode), or a field file")
@@ -159,7 +163,10 @@ def _config(a: argparse.Namespace, p: argparse.ArgumentParser, base: TrainConfig
     """`base` with the command line's overrides (ValueError for a bad value)."""
     mission = {k: v for k, v in (("scheme", a.scheme), ("n_drones", a.n_drones),
                                  ("budgets", a.budget), ("alpha", a.alpha), ("delta", a.delta),
-                                 ("bias", a.bias), ("seed", a.mission_seed)) if v is not None}
+                                 ("bias", a.bias), ("seed", a.mission_seed),
+                                 ("resolution", a.resolution)) if v is not None}
+    if a.grid is not None:
+        mission.update(grid_width=a.grid[0], grid_height=a.grid[1])
     c51 = dict(base.c51)
     c51.update({k: v for k, v in (("lr", a.lr), ("batch_size", a.batch_size)) if v is not None})
     if a.epsilon is not None:
