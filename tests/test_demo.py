@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from smog_drone_sim.plume import scenario_from
+from smog_drone_sim.scenario import scenario_from
 
 N = 3
 TOPICS = {'/smog/global_state', '/smog/rewards', '/smog/episode_start', '/smog/analysis',

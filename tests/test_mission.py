@@ -10,7 +10,8 @@ from mission_harness import Mission, Observer
 
 from smog_common.convert import map_values
 from smog_planner.env import SmogParallelEnv
-from smog_planner.policies import make_policy, view_from_env
+from smog_planner.policies import make_policy
+from smog_planner.team_view import view_from_env
 
 N = 3
 
@@ -284,7 +285,7 @@ def test_bad_messages_are_refused_and_the_mission_goes_on(observer):
 
 
 def test_the_plume_changes_between_episodes(observer):
-    from smog_drone_sim.plume import scenario_from
+    from smog_drone_sim.scenario import scenario_from
     changed = 'fft07:wind_from=300'
     mission = Mission(n_drones=N, mode='lawnmower', episodes=2, seed=1,
                       next_scenario=changed, switch_episode=1)

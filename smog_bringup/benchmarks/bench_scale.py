@@ -33,8 +33,8 @@ MODE = 'greedy_variance_per_m'
 # (drones, grid width, height, resolution m, fleet, budget m)
 FULL = [(3, 10, 10, 50.0, 'processes', 2000.0), (8, 10, 10, 50.0, 'processes', 2000.0),
         (8, 10, 10, 50.0, 'composed', 2000.0), (16, 10, 10, 50.0, 'composed', 2000.0),
-        (32, 10, 10, 50.0, 'composed', 2000.0), (8, 50, 50, 20.0, 'processes', 2000.0),
-        (8, 100, 100, 20.0, 'processes', 2000.0)]
+        (32, 10, 10, 50.0, 'composed', 2000.0), (8, 50, 50, 20.0, 'composed', 2000.0),
+        (8, 100, 100, 20.0, 'processes', 2000.0), (8, 100, 100, 20.0, 'composed', 2000.0)]
 QUICK = [(3, 10, 10, 50.0, 'processes', 500.0), (16, 10, 10, 50.0, 'composed', 500.0),
          (8, 30, 30, 20.0, 'composed', 300.0)]
 GOALS = {(32, 10, 10): 20.0, (8, 100, 100): 5.0}   # slots/s over ROS (the issue's)

@@ -43,11 +43,8 @@ import os
 import shutil
 import signal
 import sys
-import tempfile
 import threading
 import time
-
-import yaml
 
 from smog_common import keystore, topics
 from smog_common.mission import grid_size
@@ -150,25 +147,6 @@ def launch_arguments(args) -> dict:
                          sitl_binary=os.path.abspath(args.sitl_binary) if args.sitl_binary
                          else '')
     return arguments
-
-
-def assimilator_parameters(arguments: dict) -> dict:
-    """The assimilator's parameters as the mission launch file gives them with ``arguments``:
-    its params files in command-line order (later ones win, as in rcl), entries for
-    '/**' and for the node itself."""
-    description = launcher.LaunchDescription(launch_main.launch_file([]))
-    with tempfile.TemporaryDirectory() as params_dir:
-        specs = description.resolve(arguments, params_dir=params_dir)
-        spec = next(s for s in specs if s.node_name == '/assimilator')
-        params = {}
-        for flag, path in zip(spec.cmd, spec.cmd[1:]):
-            if flag != '--params-file':
-                continue
-            with open(path) as f:
-                for node, entry in (yaml.safe_load(f) or {}).items():
-                    if node == '/**' or '/' + node.lstrip('/') == spec.node_name:
-                        params.update(entry.get('ros__parameters', {}))
-    return params
 
 
 # ------------------------------------------------------------------------------ flying
@@ -358,7 +336,7 @@ def run(args) -> int:
         print(f'{PREFIX} warning: --insecure: no message is signed or checked',
               file=sys.stderr, flush=True)
     try:   # before flying: a launch file or workspace at fault fails at once
-        params = assimilator_parameters(launch_arguments(args))
+        params = launch_main.assimilator_parameters(launch_arguments(args))
     except launcher.LaunchError as exc:
         raise DemoError(f'the mission launch file: {exc}') from None
     try:

@@ -10,6 +10,9 @@ security:=false. PKG FILE finds FILE in the
 package's share directory, as `ros2 launch PKG FILE` does. Exit status: that of the mission
 (0 clean, 1 a process failed), or 2 when the file or its arguments are wrong, or a node's
 parameters would be refused (smog_bringup.preflight: each problem once, no node started).
+
+What the mission file resolves to (map_origin, assimilator_parameters) is read here too, for
+the demo and the replay alike.
 """
 
 import argparse
@@ -17,6 +20,8 @@ import os
 import shutil
 import sys
 import tempfile
+
+import yaml
 
 from smog_bringup import launcher, preflight
 from smog_bringup.geo_outputs import parse_origin
@@ -72,6 +77,25 @@ def map_origin(arguments: dict):
                              f'{arg.default!r}')
         text = ''.join(arg.default)
     return parse_origin(text)
+
+
+def assimilator_parameters(arguments: dict) -> dict:
+    """The assimilator's parameters as the mission launch file gives them with ``arguments``:
+    its params files in command-line order (later ones win, as in rcl), entries for
+    '/**' and for the node itself."""
+    description = launcher.LaunchDescription(launch_file([]))
+    with tempfile.TemporaryDirectory() as params_dir:
+        specs = description.resolve(arguments, params_dir=params_dir)
+        spec = next(s for s in specs if s.node_name == '/assimilator')
+        params = {}
+        for flag, path in zip(spec.cmd, spec.cmd[1:]):
+            if flag != '--params-file':
+                continue
+            with open(path) as f:
+                for node, entry in (yaml.safe_load(f) or {}).items():
+                    if node == '/**' or '/' + node.lstrip('/') == spec.node_name:
+                        params.update(entry.get('ros__parameters', {}))
+    return params
 
 
 def with_keystore(description, arguments: list, folder: str, say=print) -> list:

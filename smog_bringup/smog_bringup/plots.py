@@ -44,7 +44,7 @@ def _image(ax, grid, values, title, label, cmap, norm, fig):
 def _tracks(ax, grid, summary, ids, paths):
     """Each drone's sensed cells as a track, over the path it really flew (its status
     positions); the legend's handles and labels."""
-    from matplotlib import patheffects
+    from matplotlib import colormaps, patheffects
     from matplotlib.lines import Line2D
     outline = [patheffects.withStroke(linewidth=3.2, foreground='black')]
     n = len(ids)
@@ -52,10 +52,11 @@ def _tracks(ax, grid, summary, ids, paths):
         cells = summary['cells_sensed'][d]
         if not cells:
             continue
-        # A small per-drone offset keeps shared cells and segments apart.
-        off = (i - (n - 1) / 2) * 0.09 * grid.resolution
+        # A small per-drone offset keeps shared cells and segments apart (within a cell).
+        off = (i - (n - 1) / 2) * min(0.09, 0.6 / max(n - 1, 1)) * grid.resolution
         xy = grid.centre(np.array(cells)) + off
-        c = TRACK_COLOURS[i % len(TRACK_COLOURS)]
+        # Past the bright palette (a large fleet), hues around the wheel.
+        c = TRACK_COLOURS[i] if n <= len(TRACK_COLOURS) else colormaps['hsv'](i / n)
         flown = np.array(paths.get(d, ())).reshape(-1, 2)
         if len(flown) > 1:
             ax.plot(flown[:, 0], flown[:, 1], ':', color=c, lw=1.2, zorder=3)

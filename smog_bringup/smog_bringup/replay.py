@@ -97,7 +97,7 @@ def _describe(tape: report.Tape, warn) -> tuple[Optional[dict], dict, dict]:
     described = described if isinstance(described, dict) else {}
     mission, params = described.get('mission'), described.get('params')
     if not _whole(_PARAMS, params):
-        from .demo import assimilator_parameters
+        from .launch_main import assimilator_parameters
         warn(f'the recording has no whole {MISSION} metadata record (not written by the '
              'demo?): reporting it with the launch file\'s defaults')
         mission, params = None, assimilator_parameters({})
@@ -225,7 +225,7 @@ def write_report(recording_path: str, out: str,
     Raises OSError when the file cannot be opened, ReplayError when nothing of it can be
     reported. The damage, the messages left out and the missing metadata go to warn(); what
     the mission lacks is report.problems(summary)."""
-    from smog_drone_sim.plume import scenario_from
+    from smog_drone_sim.scenario import scenario_from
     tape = report.read_recording(recording_path)
     keys = _keystore_of(tape, keystore, warn) if tape.metadata or tape.read else None
     if keys:

@@ -22,7 +22,7 @@ from smog_msgs.msg import DroneStatus, EpisodeStart, GlobalState, Waypoint
 from . import vehicle_topics
 from .kinematics import flight_position
 from .params import DroneParams
-from .plume import scenario_from
+from .scenario import scenario_from
 from .simdrone import Reading, Rejection, SimDrone
 
 # How long the assimilator's record must stay ahead of the drone before the drone takes it up.

@@ -16,7 +16,7 @@ default grid the draws are exactly those above (committed results depend on them
 
 The split is by seed and never changes (results name it): plumes `train` k = seed k for
 k < 200, plumes `heldout` k = seed 100000 + k for k < 50; no seed is in both. Scenario spec
-strings (plume.scenario_from): 'plume:SEED', 'plume:train:K', 'plume:heldout:K'; a trainer
+strings (scenario.scenario_from): 'plume:SEED', 'plume:train:K', 'plume:heldout:K'; a trainer
 given 'plume:train' flies a training plume per episode (`episode_plumes`).
 """
 from __future__ import annotations

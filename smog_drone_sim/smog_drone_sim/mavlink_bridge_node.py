@@ -23,7 +23,7 @@ from . import vehicle_topics
 from .bridge import BridgeDrone
 from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
 from .params import BridgeParams
-from .plume import scenario_from
+from .scenario import scenario_from
 from .simdrone import Reading, Rejection
 
 LINK = {'ok': DroneStatus.LINK_OK, 'lost': DroneStatus.LINK_LOST,

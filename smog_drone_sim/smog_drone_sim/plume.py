@@ -19,11 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from smog_common.grid import Grid
-from smog_common.mission import check_grid
 
 __all__ = [
     'Source', 'Wind', 'Stability', 'Scenario', 'plume_concentration', 'plume_scenario',
-    'fft07_surrogate', 'load_field', 'save_field', 'scenario_from', 'CSV_HEADER',
+    'fft07_surrogate', 'load_field', 'save_field', 'CSV_HEADER',
     'PPM_PER_G_M3_PROPYLENE',
 ]
 
@@ -463,40 +462,3 @@ def save_field(path, scenario: Scenario) -> Path:
     else:
         raise ValueError(f'{path}: unknown field format {suffix!r} (use .csv or .npz)')
     return path
-
-
-def scenario_from(spec: str, grid: Grid | None = None) -> Scenario:
-    """A node's `scenario` parameter: '' or 'fft07' for the default surrogate,
-    'fft07:wind_from=DEG' for it under another wind direction, 'plume:SEED',
-    'plume:train:K' or 'plume:heldout:K' for a plume of the benchmark family (family.py),
-    else a field file.
-
-    grid: the mission's grid (MissionConfig.grid). The generated ones are made on it; a field
-    file defines its own grid, and one that is not the mission's (width, height, resolution)
-    is refused naming both (mission.check_grid). None: the default grid, any file's grid."""
-    if spec in ('', 'fft07'):
-        return fft07_surrogate(grid=grid)
-    if spec.startswith('plume:'):
-        from .family import family_plume, random_plume  # it builds on this module
-        parts = spec.split(':')[1:]
-        try:
-            if len(parts) == 1:
-                return random_plume(int(parts[0]), grid)
-            if len(parts) == 2:
-                return family_plume(parts[0], int(parts[1]), grid)
-            raise ValueError('too many fields')
-        except ValueError as e:
-            raise ValueError(f"scenario {spec!r}: {e} (expected 'plume:SEED' or "
-                             f"'plume:train|heldout:K')") from None
-    if spec.startswith('fft07:'):
-        key, _, value = spec[len('fft07:'):].partition('=')
-        try:
-            if key != 'wind_from':
-                raise ValueError(f'unknown setting {key!r}')
-            return fft07_surrogate(float(value), grid)
-        except ValueError as e:
-            raise ValueError(f"scenario {spec!r}: {e} (expected 'fft07:wind_from=DEG')") from None
-    loaded = load_field(spec)
-    if grid is not None:
-        check_grid(loaded.grid, grid, f'field file {spec}')
-    return loaded

@@ -9,7 +9,8 @@ from smog_drone_sim.family import (
     family_spec,
     random_plume,
 )
-from smog_drone_sim.plume import fft07_surrogate, scenario_from
+from smog_drone_sim.plume import fft07_surrogate
+from smog_drone_sim.scenario import scenario_from
 
 
 def test_plumes_are_fixed_by_their_seed_and_differ_between_seeds():

@@ -8,8 +8,8 @@ import pytest
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig
 from smog_drone_sim.family import MIN_COVER, episode_plumes, family_plume, random_plume
-from smog_drone_sim.plume import Scenario, fft07_surrogate, save_field, scenario_from
-from smog_drone_sim.scenario import mission_fields
+from smog_drone_sim.plume import Scenario, fft07_surrogate, save_field
+from smog_drone_sim.scenario import mission_fields, scenario_from
 
 BIG = Grid(20, 20, 50.0)
 

@@ -29,8 +29,9 @@ import numpy as np
 
 from smog_common.atomic import write_atomic
 from smog_planner.c51 import BatchedC51
-from smog_planner.train import Trainer, read_metrics
+from smog_planner.train import Trainer
 from smog_planner.train_config import preset
+from smog_planner.train_files import read_metrics
 
 N = 3
 BUDGET = {'quick': 500.0, 'cells': 2000.0}   # m per drone: each preset's mission

@@ -49,15 +49,11 @@ The protocol, where the paper leaves it open:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig, grid_size
@@ -66,187 +62,23 @@ from smog_drone_sim.plume import fft07_surrogate
 
 from . import sweep
 from .env import SmogParallelEnv
+from .experiments_config import (
+    COMMANDS,
+    LEARNED,
+    PRESETS,
+    SHIPPED,
+    Learned,
+    Preset,
+    Setting,
+    episodes_per_seed,
+    grid_tag,
+    seeds_of,
+    settings_of,
+)
+from .experiments_report import write_report
 from .policies import LearnedPolicy, make_policy, run_episode
-from .train_config import CELLS_C51
 
-NOISE_PPM = 1.0
-_M = MissionConfig()
-_GRID_FIELDS = ('grid_width', 'grid_height', 'resolution')
-EVAL_SEED0 = 10_000
-PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
-REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
-#: the committed DA-IQL-Cells checkpoint (train_config preset 'cells'), method 'shipped'
-SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(__file__))),
-                       'checkpoints', 'da-iql-cells-3x2000.pt')
-
-
-@dataclass(frozen=True)
-class Learned:
-    """A learned method: reward scheme, network and schedule ('preset': the preset's C51,
-    the paper's Table I in `paper`; 'cells': train_config.CELLS_C51), reward normalisation,
-    and whether it trains at all (untrained: the initial weights, a reference)."""
-
-    scheme: str
-    c51: str = 'preset'
-    reward_norm: bool = False
-    trained: bool = True
-
-    def steps(self, preset: Preset) -> int:
-        return 0 if not self.trained else (preset.steps if self.c51 == 'preset'
-                                           else preset.cells_steps)
-
-    def c51_overrides(self, preset: Preset) -> dict:
-        if self.c51 == 'preset':
-            return dict(preset.c51)
-        cells = dict(CELLS_C51)
-        if self.c51 == 'cells':
-            return cells
-        # 'paper_net': the paper's network and input with the cells schedule
-        return {k: v for k, v in cells.items() if k != 'cell_features'}
-
-
-LEARNED = {
-    'DA-IQL-Diff': Learned('difference'),
-    'DA-IQL-DiffBounded': Learned('difference_bounded'),
-    'DA-IQL-Equal': Learned('equal_split'),
-    'GT-IQL-Diff': Learned('gt_difference'),
-    'GT-IQL-Equal': Learned('gt_equal_split'),
-    # the improved learner and its ablations
-    'DA-IQL-Cells': Learned('difference_bounded', 'cells', reward_norm=True),
-    'Cells-literal-diff': Learned('difference', 'cells', reward_norm=True),
-    'Cells-no-norm': Learned('difference_bounded', 'cells'),
-    'Cells-untrained': Learned('difference_bounded', 'cells', reward_norm=True, trained=False),
-    'PaperNet-tuned': Learned('difference_bounded', 'paper_net', reward_norm=True),
-}
-PAPER_METHODS = ('DA-IQL-Diff', 'DA-IQL-Equal', 'GT-IQL-Diff', 'GT-IQL-Equal')
-ABLATIONS = ('DA-IQL-Cells', 'Cells-literal-diff', 'Cells-no-norm', 'Cells-untrained',
-             'PaperNet-tuned')
-# paper Table II, "Initial mean simulation error" (ppm) by alpha
-PAPER_INITIAL_ERROR = {0.1: 1.111, 0.3: 2.154, 0.5: 5.077, 0.7: 8.072}
-
-
-@dataclass(frozen=True)
-class Setting:
-    """One mission of a benchmark: fleet, budget, background error, sensor, plumes."""
-
-    name: str
-    n_drones: int = 3
-    budget: float = 2000.0
-    alpha: float = 0.3
-    noise: float = 0.0          # sensor noise std (ppm); BLUE's v0 = noise^2
-    plumes: str = 'fft07'       # 'fft07' | 'family'
-    grid_width: int = _M.grid_width     # the mission's grid (--grid, --resolution)
-    grid_height: int = _M.grid_height
-    resolution: float = _M.resolution
-
-    def mission(self, scheme: str = 'difference') -> MissionConfig:
-        return MissionConfig(n_drones=self.n_drones, budgets=self.budget, alpha=self.alpha,
-                             sensor_noise=self.noise, v0=self.noise ** 2, scheme=scheme,
-                             grid_width=self.grid_width, grid_height=self.grid_height,
-                             resolution=self.resolution)
-
-    def params(self) -> dict:
-        """The setting as its jobs store it: the grid only where it is not the default, so
-        that results stored before the grid was chosen still resume (sweep.run_jobs)."""
-        return {k: v for k, v in dataclasses.asdict(self).items()
-                if k not in _GRID_FIELDS or v != getattr(_M, k)}
-
-    @property
-    def plume_sets(self) -> tuple[str, ...]:
-        return ('fft07',) if self.plumes == 'fft07' else ('train', 'heldout')
-
-
-@dataclass(frozen=True)
-class Preset:
-    """How big a run is. quick: what the 2-core development machine finishes in under 45
-    minutes for all commands (named in every output); paper: the paper's protocol (1e5
-    steps, 5 runs, Table I C51). seeds: replicates, claim_seeds: of the commands behind the
-    improved learner's claim (hard, ablations); steps: training steps of the paper's
-    learners; cells_steps: of DA-IQL-Cells and its ablations, which converge in about 1e4;
-    bench_episodes: evaluation episodes per seed of BENCH_COMMANDS (paired over 100+)."""
-
-    name: str
-    seeds: int
-    claim_seeds: int
-    steps: int
-    cells_steps: int
-    eval_episodes: int
-    eval_every: int             # curves only
-    c51: dict
-    bench_episodes: int
-
-    def replace(self, **changes) -> Preset:
-        return dataclasses.replace(self, **changes)
-
-
-PRESETS = {
-    'quick': Preset('quick', seeds=2, claim_seeds=3, steps=1500, cells_steps=6000,
-                    eval_episodes=8, eval_every=250,
-                    c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
-                             lr=1e-4), bench_episodes=60),
-    'paper': Preset('paper', seeds=5, claim_seeds=5, steps=100_000, cells_steps=30_000,
-                    eval_episodes=10, eval_every=1000, c51={}, bench_episodes=100),
-}
-CLAIM_COMMANDS = ('hard', 'ablations')
-BENCH_COMMANDS = ('planners',)
-
-
-def _table_settings() -> list[Setting]:
-    return [Setting(f'paper-3x2000-a{a}', alpha=a) for a in (0.1, 0.3, 0.5, 0.7)]
-
-
-def _budget_settings() -> list[Setting]:
-    return [Setting(f'paper-2x{b}', n_drones=2, budget=float(b)) for b in (1000, 2000, 3000, 4000)]
-
-
-def _hard_settings() -> list[Setting]:
-    return [Setting(f'hard-{n}x{b}-noise', n_drones=n, budget=float(b), noise=NOISE_PPM,
-                    plumes='family') for n in (2, 3) for b in (500, 1000)]
-
-
-def _bench_settings() -> list[Setting]:
-    # Budgets at which greedy per metre still leaves 10-25 % of the error, and the default
-    # mission (3 x 2000 m), where every decent planner is below 0.03 (saturated): the
-    # default planner is chosen there, the planners told apart on the others.
-    return ([Setting(f'hard-{n}x500-noise', n_drones=n, budget=500.0, noise=NOISE_PPM,
-                     plumes='family') for n in (3, 2)]
-            + [Setting(f'paper-3x{b}', budget=float(b)) for b in (500, 700)]
-            + [Setting('default-3x2000')])
-
-
-COMMANDS = {
-    # command: (settings, methods)
-    'table': (_table_settings, PLANNERS + PAPER_METHODS + ('DA-IQL-DiffBounded',
-                                                           'DA-IQL-Cells')),
-    'budgets': (_budget_settings, PLANNERS + PAPER_METHODS),
-    'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
-    'planners': (_bench_settings, PLANNERS + ('rollout_variance',)),
-    'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
-                  ('greedy_variance_per_m',) + ABLATIONS),
-    'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
-               PAPER_METHODS),
-    # the shipped checkpoint on the default mission and on the family with its fleet
-    'shipped': (lambda: [Setting('default-3x2000'), Setting('default-3x2000-family',
-                                                            plumes='family')],
-                PLANNERS + ('shipped',)),
-}
-
-
-def settings_of(command: str, grid: Grid | None = None) -> list[Setting]:
-    """A command's settings on `grid` (None or the default grid: as committed results name
-    them; another: on it, each name ending in -grid<W>x<H>r<resolution>)."""
-    settings, tag = COMMANDS[command][0](), grid_tag(grid)
-    if not tag:
-        return settings
-    return [dataclasses.replace(s, name=s.name + tag, grid_width=grid.width,
-                                grid_height=grid.height, resolution=grid.resolution)
-            for s in settings]
-
-
-def grid_tag(grid: Grid | None) -> str:
-    """'' for the default grid, else what names its settings and output folder."""
-    return '' if grid is None or grid == _M.grid else \
-        f'-grid{grid.width}x{grid.height}r{grid.resolution:g}'
+EVAL_SEED0 = 10_000   # evaluation blocks reset from here on: start cells training never draws
 
 
 # ------------------------------------------------------------------------------ one job
@@ -306,8 +138,9 @@ def _train(job: sweep.Job, setting: Setting, method: Learned):
     from torch.utils.tensorboard import SummaryWriter
 
     from .c51 import BatchedC51
-    from .train import read_metrics, train
+    from .train import train
     from .train_config import TrainConfig
+    from .train_files import read_metrics
 
     p = job.params
     run_dir = os.path.join(p['out'], 'runs', job.key)
@@ -341,10 +174,6 @@ def _train(job: sweep.Job, setting: Setting, method: Learned):
 
 
 # ------------------------------------------------------------------------------ a command
-def episodes_per_seed(command: str, preset: Preset) -> int:
-    return preset.bench_episodes if command in BENCH_COMMANDS else preset.eval_episodes
-
-
 def jobs_for(command: str, preset: Preset, out: str, grid: Grid | None = None
              ) -> list[sweep.Job]:
     methods = COMMANDS[command][1]
@@ -360,57 +189,9 @@ def jobs_for(command: str, preset: Preset, out: str, grid: Grid | None = None
                               preset=preset.name,
                               out=os.path.abspath(out), train_eval_episodes=preset.eval_episodes,
                               eval_every=preset.eval_every if command == 'curves' else 0)
-            seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
-            for seed in range(seeds):
+            for seed in range(seeds_of(command, preset)):
                 jobs.append(sweep.Job(m, s.name, seed, params))
     return jobs
-
-
-def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
-    """One row per (method, setting, plume set, seed): the seed's block means, and
-    `vs_reference`, the mean over the same episodes of (its ratio - REFERENCE's ratio): a
-    paired difference, free of how hard the block's plumes and start cells are (NaN when the
-    command does not run REFERENCE)."""
-    rows, ratios, ref = [], [], {}
-    for rec in records.values():
-        job = rec['job']
-        for pset, r in rec['result']['eval'].items():
-            rows.append({'method': job['method'], 'setting': job['setting'], 'plumes': pset,
-                         'seed': job['seed'], 'episodes': len(r['ratio']),
-                         'ratio': float(np.mean(r['ratio'])), 'mae_a': float(np.mean(r['mae_a'])),
-                         'mae_b': float(np.mean(r['mae_b'])),
-                         # (NaN in a record from before decision times were kept)
-                         'decide_ms': float(np.mean(r.get('decide_ms', np.nan)))})
-            ratios.append(np.asarray(r['ratio']))
-            if job['method'] == REFERENCE:
-                ref[(job['setting'], pset, job['seed'])] = ratios[-1]
-    for row, ratio in zip(rows, ratios):
-        base = ref.get((row['setting'], row['plumes'], row['seed']))
-        row['vs_reference'] = float('nan') if base is None else float(np.mean(ratio - base))
-    return rows
-
-
-def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
-    """One row per (setting, plume set, method) other than REFERENCE: over every episode of
-    every seed, the difference of its ratio to REFERENCE's on the same episode (mean, 95 %
-    t-CI, n) and the share of episodes with a lower ratio (`wins`; ties count half)."""
-    per: dict[tuple, dict[int, np.ndarray]] = {}
-    for rec in records.values():
-        job = rec['job']
-        for pset, r in rec['result']['eval'].items():
-            per.setdefault((job['setting'], pset, job['method']), {})[job['seed']] = \
-                np.asarray(r['ratio'])
-    rows = []
-    for (setting, pset, method), seeds in per.items():
-        ref = per.get((setting, pset, REFERENCE))
-        if method == REFERENCE or ref is None or set(ref) != set(seeds):
-            continue
-        d = np.concatenate([seeds[k] - ref[k] for k in sorted(seeds)])
-        mean, lo, hi, n = sweep.mean_ci(d)
-        rows.append({'setting': setting, 'plumes': pset, 'method': method, 'episodes': n,
-                     'diff_mean': mean, 'diff_lo': lo, 'diff_hi': hi,
-                     'wins': float(np.mean((d < 0) + 0.5 * (d == 0)))})
-    return rows
 
 
 def run_command(command: str, preset: str | Preset, out: str | None = None, workers=None,
@@ -428,15 +209,13 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
     out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}{grid_tag(grid)}')
     os.makedirs(out, exist_ok=True)
     jobs = jobs_for(command, preset, out, grid)
-    seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
-    log(f'[experiments] {command}, preset {preset_name} ({seeds} seeds, '
+    log(f'[experiments] {command}, preset {preset_name} ({seeds_of(command, preset)} seeds, '
         f'{preset.steps} / {preset.cells_steps} training steps, '
         f'{episodes_per_seed(command, preset)} '
         f'evaluation episodes per seed): '
         f'{len(jobs)} jobs into {out}')
     records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,
                              log=log)
-    from .experiments_report import write_report
     return write_report(command, preset, out, records, settings_of(command, grid))
 
 
@@ -465,9 +244,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         preset = preset.replace(name=f'{preset.name}-cells{a.cells_steps}',
                                 cells_steps=a.cells_steps)
     try:
-        width, height = a.grid or (_M.grid_width, _M.grid_height)
+        default = MissionConfig()
+        width, height = a.grid or (default.grid_width, default.grid_height)
         grid = MissionConfig(grid_width=width, grid_height=height,
-                             resolution=_M.resolution if a.resolution is None
+                             resolution=default.resolution if a.resolution is None
                              else a.resolution).grid
         files = run_command(a.command, preset, a.out, a.workers, a.ray, grid=grid)
     except (ValueError, RuntimeError) as e:

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import os
 import subprocess
+from typing import Any
 
 import numpy as np
 
 from smog_common.atomic import write_atomic
 
 from . import sweep
-from .experiments import (
-    CLAIM_COMMANDS,
+from .experiments_config import (
     COMMANDS,
     PAPER_INITIAL_ERROR,
     REFERENCE,
@@ -20,11 +20,57 @@ from .experiments import (
     Setting,
     episodes_per_seed,
     grid_tag,
-    paired_rows,
-    result_rows,
+    seeds_of,
 )
 
 VALUES = ('ratio', 'mae_a', 'mae_b', 'decide_ms', 'vs_reference')
+
+
+def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
+    """One row per (method, setting, plume set, seed): the seed's block means, and
+    `vs_reference`, the mean over the same episodes of (its ratio - REFERENCE's ratio): a
+    paired difference, free of how hard the block's plumes and start cells are (NaN when the
+    command does not run REFERENCE)."""
+    rows, ratios, ref = [], [], {}
+    for rec in records.values():
+        job = rec['job']
+        for pset, r in rec['result']['eval'].items():
+            rows.append({'method': job['method'], 'setting': job['setting'], 'plumes': pset,
+                         'seed': job['seed'], 'episodes': len(r['ratio']),
+                         'ratio': float(np.mean(r['ratio'])), 'mae_a': float(np.mean(r['mae_a'])),
+                         'mae_b': float(np.mean(r['mae_b'])),
+                         # (NaN in a record from before decision times were kept)
+                         'decide_ms': float(np.mean(r.get('decide_ms', np.nan)))})
+            ratios.append(np.asarray(r['ratio']))
+            if job['method'] == REFERENCE:
+                ref[(job['setting'], pset, job['seed'])] = ratios[-1]
+    for row, ratio in zip(rows, ratios):
+        base = ref.get((row['setting'], row['plumes'], row['seed']))
+        row['vs_reference'] = float('nan') if base is None else float(np.mean(ratio - base))
+    return rows
+
+
+def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
+    """One row per (setting, plume set, method) other than REFERENCE: over every episode of
+    every seed, the difference of its ratio to REFERENCE's on the same episode (mean, 95 %
+    t-CI, n) and the share of episodes with a lower ratio (`wins`; ties count half)."""
+    per: dict[tuple, dict[int, np.ndarray]] = {}
+    for rec in records.values():
+        job = rec['job']
+        for pset, r in rec['result']['eval'].items():
+            per.setdefault((job['setting'], pset, job['method']), {})[job['seed']] = \
+                np.asarray(r['ratio'])
+    rows = []
+    for (setting, pset, method), seeds in per.items():
+        ref = per.get((setting, pset, REFERENCE))
+        if method == REFERENCE or ref is None or set(ref) != set(seeds):
+            continue
+        d = np.concatenate([seeds[k] - ref[k] for k in sorted(seeds)])
+        mean, lo, hi, n = sweep.mean_ci(d)
+        rows.append({'setting': setting, 'plumes': pset, 'method': method, 'episodes': n,
+                     'diff_mean': mean, 'diff_lo': lo, 'diff_hi': hi,
+                     'wins': float(np.mean((d < 0) + 0.5 * (d == 0)))})
+    return rows
 
 
 def _commit() -> str:
@@ -64,7 +110,7 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
     sweep.write_csv(files['summary_csv'], summary)
     sweep.write_csv(files['paired_csv'], paired)
     settings_fn, methods = COMMANDS[command]
-    seeds = preset.claim_seeds if command in CLAIM_COMMANDS else preset.seeds
+    seeds = seeds_of(command, preset)
     settings = settings_fn() if settings is None else settings
     base, _, cells = preset.name.partition('-cells')
     flag = f' --cells-steps {cells}' if cells else ''

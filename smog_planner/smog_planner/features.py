@@ -37,7 +37,8 @@ import numpy as np
 
 from smog_common.grid import Grid
 
-from .policies import GreedyVariance, TeamView
+from .greedy import GreedyVariance
+from .team_view import TeamView
 
 N_FEATURES = 13
 NEIGHBOURHOOD_CELLS = 2

@@ -12,24 +12,29 @@ talking to each other.
 Policies (the baselines a user would pick instead of the learned one):
 - RandomNavigation: the paper's baseline (V.A): uniform over legal moves, distinct targets.
 - Lawnmower: the boustrophedon survey practitioners fly, one row strip per drone.
-- GreedyVariance: classical sensor placement, sequential greedy on the BLUE posterior variance.
+- GreedyVariance: classical sensor placement, sequential greedy on the BLUE posterior variance
+  (greedy.py; rollout.py looks ahead with its per-metre variant).
 - LearnedPolicy: the trained independent C51 learners, greedy (or epsilon-greedy).
+
+`make_policy` picks any of them by name, so this module sits above the planners (greedy.py,
+rollout.py) and the learned policy's features (features.py), which build on team_view.py.
+The TeamView and greedy names in `__all__` stay importable from here, the public API; they
+live in team_view.py and greedy.py.
 """
 from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
-from smog_assimilator.blue import BlueParams
 from smog_common.grid import Grid
-from smog_drone_sim.kinematics import Fleet
 
-from .observation import encode_observations, encode_state
+from .features import act_in_turn, features_for
+from .greedy import GreedyVariance, GreedyVariancePerMetre
 from .params import MODE_PARAMS
-from .posterior import GridPosterior
+from .rollout import RolloutVariance
+from .team_view import Policy, TeamView, view_from_env, view_from_state, view_observations
 
 __all__ = [
     'TeamView', 'view_from_state', 'view_from_env', 'Policy', 'RandomNavigation', 'Lawnmower',
@@ -38,141 +43,6 @@ __all__ = [
 ]
 
 POLICY_NAMES = tuple(MODE_PARAMS)   # the modes of the policy node that are policies here
-
-# The most cells a greedy drone re-scores exactly when rounding leaves them close to its
-# best (one pass over the posterior's factor each); 2 on average on the default grid.
-GREEDY_EXACT_MAX = 64
-
-
-def _frozen(a, dtype, name, shape=None):
-    arr = np.array(a, dtype=dtype)
-    if shape is not None and arr.shape != shape:
-        raise ValueError(f'TeamView.{name} must have shape {shape}, got {arr.shape}')
-    arr.setflags(write=False)
-    return arr
-
-
-@dataclass(frozen=True)
-class TeamView:
-    """Everything a policy may look at in one slot (the same in the env and in every node).
-
-    cells, budgets (m), active: (N,) per drone. action_mask: (N, n + 1) bool, the env's
-    legal actions (build it with `view_from_state`, which applies the Fleet's budget rule).
-    x_a, variance: (n,) current analysis and its posterior variance; x_b: (n,) background,
-    or None when the caller has none (GreedyVariance needs it). observed_cells: every cell
-    sensed so far this episode, repeats included, in order. Arrays are read-only copies.
-    """
-
-    grid: Grid
-    episode: int
-    step: int
-    cells: np.ndarray
-    budgets: np.ndarray
-    active: np.ndarray
-    action_mask: np.ndarray
-    x_a: np.ndarray
-    variance: np.ndarray
-    x_b: np.ndarray | None = None
-    observed_cells: np.ndarray = ()
-
-    def __post_init__(self):
-        if not isinstance(self.grid, Grid):
-            raise TypeError(f'grid must be a Grid, got {type(self.grid).__name__}')
-        for name in ('episode', 'step'):
-            v = getattr(self, name)
-            # They seed the policies' rng (SeedSequence entropy): non-negative integers only.
-            if isinstance(v, bool) or int(v) != v or v < 0:
-                raise ValueError(f'TeamView.{name} must be an integer >= 0, got {v!r}')
-            object.__setattr__(self, name, int(v))
-        cells = np.asarray(self.cells).reshape(-1)
-        N, n = cells.size, self.grid.n
-        if N == 0:
-            raise ValueError('TeamView needs at least one drone')
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        set_('cells', _frozen(self.grid._check_cells(cells), np.int64, 'cells'))
-        set_('budgets', _frozen(self.budgets, np.float64, 'budgets', (N,)))
-        set_('active', _frozen(self.active, bool, 'active', (N,)))
-        set_('action_mask', _frozen(self.action_mask, bool, 'action_mask', (N, n + 1)))
-        if not self.action_mask.any(axis=1).all():
-            raise ValueError('every row of action_mask needs a legal action')
-        set_('x_a', _frozen(self.x_a, np.float64, 'x_a', (n,)))
-        set_('variance', _frozen(self.variance, np.float64, 'variance', (n,)))
-        if self.x_b is not None:
-            set_('x_b', _frozen(self.x_b, np.float64, 'x_b', (n,)))
-        obs = np.asarray(self.observed_cells).reshape(-1)
-        set_('observed_cells', _frozen(self.grid._check_cells(obs) if obs.size
-                                       else np.zeros(0, np.int64), np.int64, 'observed_cells'))
-
-    @property
-    def n_drones(self) -> int:
-        return self.cells.size
-
-    @property
-    def land(self) -> int:
-        """The land action's index (n)."""
-        return self.grid.n
-
-
-def view_from_state(grid: Grid, episode: int, step: int, cells, budgets, active, x_a, variance,
-                    x_b=None, observed_cells=(), speed: float = 5.0,
-                    hover: float = 5.0) -> TeamView:
-    """A TeamView from what a global-state message carries; the mask comes from the Fleet.
-
-    The legal-action mask is computed by smog_drone_sim.kinematics.Fleet itself (reset to the
-    given cells and budgets, inactive drones marked landed), so a node and the env can never
-    disagree on the budget rule. speed/hover do not change the mask today; they are passed
-    so that a rule that comes to depend on them is applied with the mission's values.
-    """
-    cells = np.asarray(cells).reshape(-1)
-    budgets = np.asarray(budgets, dtype=np.float64).reshape(-1)
-    active = np.asarray(active, dtype=bool).reshape(-1)
-    if not (cells.size == budgets.size == active.size):
-        raise ValueError(f'cells, budgets and active must have one entry per drone, got '
-                         f'{cells.size}, {budgets.size}, {active.size}')
-    fleet = Fleet(grid, budgets, speed=speed, hover=hover)
-    fleet.reset(cells, budgets)
-    fleet.landed = ~active
-    return TeamView(grid=grid, episode=episode, step=step, cells=cells, budgets=budgets,
-                    active=active, action_mask=fleet.action_mask(), x_a=x_a,
-                    variance=variance, x_b=x_b, observed_cells=observed_cells)
-
-
-def view_observations(view: TeamView) -> np.ndarray:
-    """(N, obs_dim) float32, the same vectors the env hands its agents (observation.py, with
-    positions = cell centres): what the learners see, in every mode that uses them."""
-    state = encode_state(view.grid, view.x_a, view.grid.centre(view.cells), view.budgets)
-    return encode_observations(state, view.n_drones)
-
-
-def view_from_env(env, episode: int = 0) -> TeamView:
-    """The TeamView of a SmogParallelEnv's current slot. `episode` keys the policy's
-    randomness; env.episode (resets since the last seeded one) is not used, so that an
-    evaluation episode played alone draws what it draws in a sequence (run_episode passes
-    the reset seed)."""
-    asm = env.assimilation
-    if asm.result is None:
-        raise RuntimeError('view_from_env before env.reset()')
-    fleet = env.fleet
-    return view_from_state(env.grid, episode, env.step_count, fleet.cells, fleet.budgets,
-                           fleet.active, asm.x_a, asm.result.variance, x_b=env.x_b,
-                           observed_cells=asm.observed_cells, speed=fleet.speed, hover=fleet.hover)
-
-
-class Policy:
-    """Maps a TeamView to the team's joint action (N,) int64; see the module docstring."""
-
-    name = 'policy'
-    needs_background = False  # plans with x_b (the policy node waits for /smog/background)
-
-    def joint_actions(self, view: TeamView) -> np.ndarray:
-        raise NotImplementedError
-
-    def action(self, view: TeamView, drone: int) -> int:
-        """One drone's entry of the joint action (what a per-drone node publishes)."""
-        return int(self.joint_actions(view)[drone])
-
-    def _rng(self, view: TeamView) -> np.random.Generator:
-        return np.random.default_rng([self.seed, view.episode, view.step])
 
 
 def _check_seed(seed) -> int:
@@ -307,116 +177,6 @@ class Lawnmower(Policy):
         return out
 
 
-# ------------------------------------------------------------------------ greedy variance
-class GreedyVariance(Policy):
-    """Sequential greedy sensor placement on the BLUE posterior variance.
-
-    Each slot, drones in drone order pick the legal cell c that most reduces the total
-    posterior variance sum_i P_ii of the BLUE analysis, given every observation so far and
-    the picks of the drones before them this slot. For a Gaussian posterior P, a reading at c
-    with noise v0 removes sum_i P_ic^2 / (P_cc + v0). After each pick P gets the matching
-    rank-1 update, so the next drone sees it. The posterior does not depend on the readings,
-    only on where they were taken: the policy needs x_b (for sigma), not x_a.
-
-    Same model as smog_assimilator.blue: B = S C S with S = diag(BlueParams.sigma(x_b)),
-    C = exp(-delta d), observations of one cell merged (noise v0 / count, floored at the
-    jitter, which is raised where blue.factor would raise it), so a v0 = 0 reading is scored
-    exactly as blue_analysis would assimilate it.
-    Distances flown do not enter the score (classical greedy); budgets only act through the
-    legal-action mask. Ties go to the lowest cell index.
-
-    Cost (posterior.GridPosterior, on the grid's structure): the posterior is C - U^T U
-    with one row per reading, kept between the slots of an episode, so a reading costs two
-    passes over U and one FFT convolution, O(m n + n log n) for m readings so far, and a
-    slot's picks that the next slot reads are not computed again. Memory 2 m n + 2 m^2
-    floats, never n^2 (over posterior.POSTERIOR_MAX_BYTES a mission is refused). The
-    scores are running sums, good to ~1e-6 of themselves late in an episode where sigma
-    spans orders of magnitude; the cells their rounding bound leaves close to a drone's
-    best (up to GREEDY_EXACT_MAX) are re-scored as sums of squares, as exact as the dense
-    posterior was. The picks are the dense greedy's, except where its own rounding decided
-    (between cells already read when v0 = 0, whose gains it had to ~1e-3 only).
-    """
-
-    name = 'greedy_variance'
-    needs_background = True
-
-    def __init__(self, alpha: float, delta: float, v0: float = 0.0,
-                 sigma_floor: float = BlueParams.sigma_floor):
-        self.params = BlueParams(alpha=alpha, delta=delta, v0=v0, sigma_floor=sigma_floor)
-        self._post: GridPosterior | None = None
-
-    def _sigma(self, view: TeamView) -> np.ndarray:
-        if view.x_b is None:
-            raise ValueError('GreedyVariance needs the background x_b in the TeamView')
-        # x_b as a policy node receives it (float32), so both paths score the same numbers.
-        return self.params.sigma(np.asarray(view.x_b, dtype=np.float32).astype(np.float64))
-
-    def _observed(self, view: TeamView, extra_cells=()) -> GridPosterior:
-        """The posterior after view.observed_cells then extra_cells, all merged."""
-        sigma = self._sigma(view)
-        post = self._post
-        # One posterior per background (an episode's x_b), its rows reused across slots.
-        if post is None or post.grid != view.grid or not np.array_equal(post.sigma, sigma):
-            post = self._post = GridPosterior(view.grid, self.params, sigma)
-        cells = np.concatenate([view.observed_cells, np.asarray(extra_cells, np.int64)])
-        post.observe(cells, view.observed_cells.size)
-        return post
-
-    def variance_reductions(self, view: TeamView, extra_cells=()) -> np.ndarray:
-        """(n,) drop of the total posterior variance (units of x_b squared) from one more
-        reading at each cell, given view.observed_cells plus extra_cells (the fast scores:
-        to ~1e-13 of the episode's largest, the class doc says where that is coarse)."""
-        return self._observed(view, extra_cells).gains()
-
-    def joint_actions(self, view: TeamView) -> np.ndarray:
-        n, N = view.grid.n, view.n_drones
-        out = np.full(N, n, dtype=np.int64)
-        movers = [i for i in range(N) if view.action_mask[i, :n].any()]
-        if not movers:
-            return out
-        post = self._observed(view)
-        for i in movers:
-            legal, per = view.action_mask[i, :n], self._per(view, i)
-            score = np.where(legal, post.gains() / per, -np.inf)
-            c = int(np.argmax(score))
-            # The cells that may beat c within the scores' rounding: decided exactly.
-            slack = post.gain_errors() / per
-            close = np.flatnonzero(legal & (score + slack >= score[c] - slack[c]))
-            if close.size > GREEDY_EXACT_MAX:
-                close = np.sort(close[np.argsort(-score[close], kind='stable')]
-                                [:GREEDY_EXACT_MAX])
-            if close.size > 1:
-                exact = post.exact_gains(close) / (per if np.isscalar(per) else per[close])
-                c = int(close[np.argmax(exact)])
-            out[i] = c
-            post.pick(c)
-        return out
-
-    def _per(self, view: TeamView, drone: int):
-        """What a drone's gains are divided by to score its moves (1: the gain itself)."""
-        return 1.0
-
-    def _score(self, view: TeamView, drone: int, gain: np.ndarray) -> np.ndarray:
-        return gain / self._per(view, drone)
-
-
-class GreedyVariancePerMetre(GreedyVariance):
-    """Cost-aware greedy sensor placement: as GreedyVariance, but each drone picks the cell
-    with the largest variance reduction per metre of the flight there, gain / max(d, res),
-    where d is the distance from its cell and res the grid step (one move's least cost).
-
-    The budget is metres of flight (paper eq. 3), so information per metre is what a budget
-    buys; the classical greedy spends it on long hops. Same model, posterior updates and ties
-    as GreedyVariance.
-    """
-
-    name = 'greedy_variance_per_m'
-
-    def _per(self, view: TeamView, drone: int) -> np.ndarray:
-        d = view.grid.distances_from(int(view.cells[drone]))
-        return np.maximum(d, view.grid.resolution)
-
-
 # -------------------------------------------------------------------------------- learned
 class LearnedPolicy(Policy):
     """The trained independent C51 learners (smog_planner.c51.BatchedC51), one per drone.
@@ -438,7 +198,6 @@ class LearnedPolicy(Policy):
         self.seed = _check_seed(seed)
         self.features = None
         if learner.config.cell_features:
-            from .features import features_for
             self.features = features_for(learner)
             self.needs_background = True
 
@@ -453,7 +212,6 @@ class LearnedPolicy(Policy):
         rngs = [np.random.default_rng([self.seed, view.episode, view.step, a])
                 for a in lr.agents]
         if self.features is not None:  # drones choose in turn (features.act_in_turn)
-            from .features import act_in_turn
             return act_in_turn(lr, lambda picks: self.features(view, picks), view.action_mask,
                                self.epsilon, rngs, view.active)[0]
         return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon, rngs,
@@ -479,7 +237,6 @@ def make_policy(name: str, **kwargs) -> Policy:
     if name == 'greedy_variance_per_m':
         return GreedyVariancePerMetre(**kwargs)
     if name == 'rollout_variance':
-        from .rollout import RolloutVariance
         return RolloutVariance(**kwargs)
     if name == 'greedy':
         kw = dict(kwargs)

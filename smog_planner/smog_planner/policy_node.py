@@ -46,7 +46,8 @@ from smog_msgs.msg import (
 from .features import N_FEATURES, CellFeatures
 from .observation import obs_dim
 from .params import PolicyParams
-from .policies import make_policy, view_from_state, view_observations
+from .policies import make_policy
+from .team_view import view_from_state, view_observations
 
 REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible', 'oversize')
 

@@ -2,7 +2,7 @@
 
 RolloutVariance (mode `rollout_variance`) scores each candidate move of a drone by simulating
 the rest of the mission (or `horizon` slots) with the cost-aware greedy
-(policies.GreedyVariancePerMetre) flying every drone, and takes the candidate whose simulated
+(greedy.GreedyVariancePerMetre) flying every drone, and takes the candidate whose simulated
 future leaves the least total posterior variance sum_i P_ii. This is rollout in Bertsekas'
 sense, one step of policy improvement over a base policy: the base policy's own move is among
 the candidates, so on the planner's model a rollout over the full horizon never leaves more
@@ -32,7 +32,8 @@ from smog_assimilator.blue import BlueParams, factor
 from smog_drone_sim.background import correlation_matrix
 from smog_drone_sim.kinematics import legal_moves
 
-from .policies import GreedyVariancePerMetre, TeamView
+from .greedy import GreedyVariancePerMetre
+from .team_view import TeamView
 
 __all__ = ['RolloutVariance', 'ROLLOUT_MAX_N']
 

@@ -13,7 +13,8 @@ import hashlib
 
 import numpy as np
 
-from .policies import Policy, TeamView, make_policy
+from .policies import make_policy
+from .team_view import Policy, TeamView
 
 _ARRAYS = ('cells', 'budgets', 'active', 'action_mask', 'x_a', 'variance', 'x_b',
            'observed_cells')

@@ -1,14 +1,15 @@
 """Offline trainer of the independent C51 learners (paper III.C, V.A, Table I).
 
-    python -m smog_planner.train --preset quick --out runs/quick          # seconds, for CI
-    python -m smog_planner.train --preset paper --out runs/paper          # Table I, 1e5 steps
-    python -m smog_planner.train --preset paper --out runs/paper --resume --steps 200000
-    python -m smog_planner.train --preset paper --out runs/a07 --alpha 0.7 --scheme equal_split
+    python -m smog_planner.train_cli --preset quick --out runs/quick      # seconds, for CI
+    python -m smog_planner.train_cli --preset paper --out runs/paper      # Table I, 1e5 steps
+    python -m smog_planner.train_cli --preset paper --out runs/paper --resume --steps 200000
+    python -m smog_planner.train_cli --preset paper --out runs/a07 --alpha 0.7 --scheme equal_split
 
 Read top to bottom like a CleanRL script: config and presets, support bounds, the env as N
-rows, evaluation and the metrics file, the run's state, then `Trainer` (`fresh` / `resume`,
+rows, evaluation, the run's state, then `Trainer` (`fresh` / `resume`,
 `step`, `evaluate`, `save`, `run`) and `train`, which runs one.  The per-step learning
-schedule is learner.Learner; the command line and the plots are in train_cli.py.  Outputs in --out:
+schedule is learner.Learner; the command line is train_cli.py, the plots train_plots.py and
+the files' names train_files.py.  Outputs in --out:
 
     metrics.csv         one row per evaluation (columns: METRIC_COLUMNS)
     curves.png          eval MAE(x_a) vs step (mean +- std band), MAE(x_b) line, baselines
@@ -91,7 +92,6 @@ Choices the paper leaves open (on top of those documented in c51.py)
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -109,25 +109,18 @@ import torch
 from smog_assimilator.blue import BlueParams
 from smog_common.mission import random_start_cells
 from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
-from smog_drone_sim.plume import scenario_from
-from smog_drone_sim.scenario import mission_background
+from smog_drone_sim.scenario import mission_background, scenario_from
 
 from .c51 import BatchedC51, C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .env import SmogParallelEnv
 from .features import N_FEATURES, CellFeatures, act_in_turn
+from .greedy import GreedyVariance, GreedyVariancePerMetre
 from .learner import Learner, agent_streams
 from .observation import obs_dim
-from .policies import (
-    GreedyVariance,
-    GreedyVariancePerMetre,
-    Lawnmower,
-    LearnedPolicy,
-    RandomNavigation,
-    run_episode,
-    view_from_env,
-)
+from .policies import Lawnmower, LearnedPolicy, RandomNavigation, run_episode
 from .replay import MultiAgentReplayBuffer
+from .team_view import view_from_env
 from .train_config import (
     PRESETS,
     RESUMABLE_FIELDS,
@@ -136,36 +129,22 @@ from .train_config import (
     preset,
     support_for,
 )
+from .train_files import (
+    CHECKPOINT_NAME,
+    METRIC_COLUMNS,
+    REPLAY_NAME,
+    STATE_NAME,
+    RunFiles,
+    read_metrics,
+    truncate_metrics,
+)
+from .train_plots import plot_curves
 
 __all__ = ["TrainConfig", "PRESETS", "preset", "Trainer", "train", "saved_config", "evaluate",
            "support_for", "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
 
 STATE_FORMAT = "smog_planner.train.TrainerState"
 STATE_VERSION = 2  # 2: episodes by start cells, one explore RNG state per agent
-CHECKPOINT_NAME, STATE_NAME, REPLAY_NAME = "checkpoint.pt", "trainer_state.json", "replay.npz"
-METRICS_NAME, PLOT_NAME, BASELINES_NAME = "metrics.csv", "curves.png", "baselines.json"
-
-METRIC_COLUMNS = (
-    "step",               # env steps done
-    "episodes",           # training episodes finished
-    "train_steps",        # C51 updates done
-    "epsilon",            # exploration rate of the last step
-    "mean_return",        # per-agent undiscounted return, mean over agents and over the
-                          # training episodes finished since the previous row (NaN: none)
-    "team_return",        # sum_t R_t of those episodes (mean)
-    "train_mae",          # final MAE(x_a) of those (exploring) training episodes (mean)
-    "loss",               # C51 cross-entropy, mean over agents and updates since the last row
-    "q_taken",            # mean expected Q of the taken actions in those updates
-    "eval_mae_mean",      # greedy policy, final MAE(x_a) over the eval episodes (ppm)
-    "eval_mae_std",       # population std of the same
-    "eval_mae_background",  # MAE(x_b) (ppm), the same for every episode of a mission
-    "eval_team_return",   # mean team return of the eval episodes
-    "eval_steps",         # mean slots per eval episode
-    "eval_illegal",       # illegal actions in the eval episodes (must stay 0)
-    "wall_time_s",        # training wall time so far, over all resumes
-)
-
-
 # ============================================================================ small helpers
 def _fingerprint(*arrays: np.ndarray) -> str:
     h = hashlib.sha256()
@@ -278,55 +257,7 @@ def _baselines(cfg: TrainConfig, env: SmogParallelEnv, seeds: Sequence[int],
     return out
 
 
-# ============================================================================ metrics file
-def read_metrics(path: str) -> list[dict[str, float]]:
-    """Rows of metrics.csv as dicts of floats (malformed lines, e.g. a crash mid-write, skipped)."""
-    rows = []
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                rows.append({k: float(row[k]) for k in METRIC_COLUMNS})
-            except (KeyError, TypeError, ValueError):
-                continue
-    return rows
-
-
-def _truncate_metrics(path: str, step: int, eval_every: int) -> None:
-    """Keep the rows a run resumed at `step` would have written itself: periodic rows up to
-    `step` (an end-of-run row at a step that is not a multiple of eval_every is dropped)."""
-    if not os.path.exists(path):
-        return
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    keep = [METRIC_COLUMNS]
-    for row in rows[1:]:
-        try:
-            s = int(float(row[0]))
-        except (IndexError, ValueError):
-            continue
-        if len(row) == len(METRIC_COLUMNS) and s <= step and s % eval_every == 0:
-            keep.append(row)
-    write_atomic(path, "".join(",".join(r) + "\n" for r in keep))
-
-
 # ============================================================================ run state
-@dataclass(frozen=True)
-class RunFiles:
-    """The output files of a run (module doc), all in its --out folder."""
-
-    checkpoint: str
-    state: str
-    replay: str
-    metrics: str
-    png: str
-    baselines: str
-
-    @classmethod
-    def in_folder(cls, out: str) -> RunFiles:
-        return cls(*(os.path.join(out, name) for name in (
-            CHECKPOINT_NAME, STATE_NAME, REPLAY_NAME, METRICS_NAME, PLOT_NAME, BASELINES_NAME)))
-
-
 @dataclass
 class Episode:
     """The training episode in flight; its start cells and joint actions replay it on resume."""
@@ -520,7 +451,7 @@ class Trainer:
         if _fingerprint(s.team.obs, s.team.mask) != st["fingerprint"]:
             raise CheckpointError(f"{cfg.out}: the episode in flight does not replay to the saved "
                                   f"observations (env or scenario changed since the checkpoint?)")
-        _truncate_metrics(s.files.metrics, step, cfg.eval_every)
+        truncate_metrics(s.files.metrics, step, cfg.eval_every)
         log(f"[train] resumed at step {step} (episode {state.episodes}, "
             f"{state.wall_before / 60:.1f} min so far)")
         return cls(s, learner, state, log)
@@ -617,7 +548,6 @@ class Trainer:
             self.evaluate(final=True)
         if saved_at != self.steps:
             self.save()
-        from .train_cli import plot_curves  # train_cli imports this module
         plot_curves(self.files.metrics, self.files.png)
         return self._summary(stopped)
 

@@ -39,7 +39,7 @@ class TrainConfig:
       episodes once (baselines.json, lines in the plot).
     out, device ('cpu' | 'cuda'), threads (torch intra-op threads), seed (learner init,
       replay sampling, exploration), preset (a label).
-    scenario: the truth field (smog_drone_sim.plume.scenario_from: '' = the FFT07 surrogate).
+    scenario: the truth field (smog_drone_sim.scenario.scenario_from: '' = the FFT07 surrogate).
     init_checkpoint: start from this BatchedC51 checkpoint (its weights, optimiser and
       counters; an empty replay buffer) instead of fresh weights.
     reward_norm: learn from each episode's rewards divided by mean(sigma(x_b)) of its plume

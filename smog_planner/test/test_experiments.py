@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from smog_planner import experiments as E
+from smog_planner import experiments_config as C
 from smog_planner.sweep import Job
 
-MICRO = E.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
+MICRO = C.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
                  eval_every=20,
                  c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20),
                  bench_episodes=3)
@@ -27,7 +28,7 @@ def test_hard_command_writes_its_report_and_resumes(tmp_path):
     for k in ('results', 'summary_csv', 'summary_md', 'plot'):
         assert os.path.getsize(files[k]) > 0
     rows = _rows(files['results'])
-    settings, methods = E.COMMANDS['hard']
+    settings, methods = C.COMMANDS['hard']
     want = {(s.name, p, m, str(seed)) for s in settings() for p in ('train', 'heldout')
             for m in methods for seed in range(2)}
     assert {(r['setting'], r['plumes'], r['method'], r['seed']) for r in rows} == want
@@ -55,8 +56,8 @@ def test_planners_are_compared_episode_by_episode(tmp_path):
     preset = MICRO.replace(seeds=2)
     out = str(tmp_path / 'planners')
     files = E.run_command('planners', preset, out, workers=0, log=lambda s: None)
-    settings, methods = E.COMMANDS['planners']
-    assert 'rollout_variance' in methods and E.REFERENCE in methods
+    settings, methods = C.COMMANDS['planners']
+    assert 'rollout_variance' in methods and C.REFERENCE in methods
 
     def ratios(method, setting, pset):
         return np.concatenate([json.load(open(os.path.join(out, 'jobs', Job(
@@ -66,10 +67,10 @@ def test_planners_are_compared_episode_by_episode(tmp_path):
     paired = _rows(files['paired_csv'])
     assert {(r['setting'], r['plumes'], r['method']) for r in paired} == {
         (s.name, p, m) for s in settings() for p in s.plume_sets for m in methods
-        if m != E.REFERENCE}
+        if m != C.REFERENCE}
     for r in paired:
         d = ratios(r['method'], r['setting'], r['plumes']) - \
-            ratios(E.REFERENCE, r['setting'], r['plumes'])
+            ratios(C.REFERENCE, r['setting'], r['plumes'])
         assert int(r['episodes']) == d.size == 6
         assert float(r['diff_mean']) == pytest.approx(d.mean(), rel=1e-9, abs=1e-12)
         assert float(r['diff_lo']) <= float(r['diff_mean']) <= float(r['diff_hi'])
@@ -86,7 +87,7 @@ def test_a_planners_numbers_are_its_episodes(tmp_path):
     from smog_drone_sim.family import family_plume
     from smog_planner.env import SmogParallelEnv
     from smog_planner.policies import make_policy, run_episode
-    s = E.Setting('t', n_drones=2, budget=500.0, noise=1.0, plumes='family')
+    s = C.Setting('t', n_drones=2, budget=500.0, noise=1.0, plumes='family')
     res = E.evaluate_policy(make_policy('lawnmower'), s, seed=1, count=2)
     env = SmogParallelEnv(s.mission())
     m = run_episode(env, make_policy('lawnmower'), seed=E.EVAL_SEED0 + 101,
@@ -98,12 +99,12 @@ def test_a_planners_numbers_are_its_episodes(tmp_path):
 
 def test_curves_report_their_learning_curves(tmp_path):
     out = str(tmp_path / 'curves')
-    micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=40, cells_steps=30,
+    micro = C.Preset('micro', seeds=1, claim_seeds=1, steps=40, cells_steps=30,
                      eval_episodes=1, eval_every=20,
                      c51=MICRO.c51, bench_episodes=1)
     files = E.run_command('curves', micro, out, workers=0, log=lambda s: None)
     rows = _rows(files['curves_csv'])
-    assert {r['method'] for r in rows} == set(E.COMMANDS['curves'][1])
+    assert {r['method'] for r in rows} == set(C.COMMANDS['curves'][1])
     assert sorted({int(r['step']) for r in rows}) == [0, 20, 40]
     rec = json.load(open(os.path.join(out, 'jobs', Job('DA-IQL-Diff', 'curve-1x2000', 0).key
                                       + '.json')))
@@ -121,7 +122,7 @@ def test_cli_errors(capsys):
 
 
 def test_the_shipped_checkpoint_is_evaluated_beside_the_planners(tmp_path):
-    micro = E.Preset('micro', seeds=1, claim_seeds=1, steps=0, cells_steps=0, eval_episodes=1,
+    micro = C.Preset('micro', seeds=1, claim_seeds=1, steps=0, cells_steps=0, eval_episodes=1,
                      eval_every=1, c51={}, bench_episodes=1)
     files = E.run_command('shipped', micro, str(tmp_path / 's'), workers=0, log=lambda s: None)
     rows = _rows(files['results'])

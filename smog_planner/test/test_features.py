@@ -5,12 +5,9 @@ import pytest
 from smog_planner.c51 import BatchedC51, C51Config
 from smog_planner.env import SmogParallelEnv
 from smog_planner.features import N_FEATURES, CellFeatures
-from smog_planner.policies import (
-    GreedyVariance,
-    GreedyVariancePerMetre,
-    LearnedPolicy,
-    view_from_env,
-)
+from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre
+from smog_planner.policies import LearnedPolicy
+from smog_planner.team_view import view_from_env
 
 
 def _view(steps=3, seed=2, **kw):

@@ -7,17 +7,17 @@ import pytest
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig
 from smog_drone_sim.plume import fft07_surrogate
-from smog_planner import experiments
+from smog_planner import experiments, experiments_config
 from smog_planner.c51 import BatchedC51, CheckpointError
 from smog_planner.env import SmogParallelEnv
-from smog_planner.experiments import Setting
+from smog_planner.experiments_config import Setting
 from smog_planner.observation import obs_dim
 from smog_planner.params import PolicyParams
 from smog_planner.policies import LearnedPolicy, make_policy, run_episode
 from smog_planner.train import train
 from smog_planner.train_config import preset
 
-SHIPPED = experiments.SHIPPED   # DA-IQL-Cells, trained on the 10 x 10 grid
+SHIPPED = experiments_config.SHIPPED   # DA-IQL-Cells, trained on the 10 x 10 grid
 OTHER = dict(grid_width=20, grid_height=15, resolution=30.0)
 
 
@@ -109,16 +109,16 @@ def test_a_planner_trained_on_another_grid_says_its_grid(tmp_path, name):
 
 def test_the_experiments_fly_the_grid_asked_for():
     grid = Grid(20, 15, 30.0)
-    settings = experiments.settings_of('hard', grid)
+    settings = experiments_config.settings_of('hard', grid)
     assert [s.name for s in settings] == [s.name + '-grid20x15r30'
-                                          for s in experiments.settings_of('hard')]
+                                          for s in experiments_config.settings_of('hard')]
     s = settings[0]
     assert s.mission().grid == grid and Setting(**s.params()) == s
     # on the default grid the jobs' parameters are what results stored before grids had
-    default = experiments.settings_of('hard')[0]
-    assert 'grid_width' not in default.params() and experiments.settings_of('hard', Grid()) \
-        == experiments.settings_of('hard')
-    jobs = experiments.jobs_for('planners', experiments.PRESETS['quick'], '/tmp/x', grid)
+    default = experiments_config.settings_of('hard')[0]
+    assert 'grid_width' not in default.params() and experiments_config.settings_of('hard', Grid()) \
+        == experiments_config.settings_of('hard')
+    jobs = experiments.jobs_for('planners', experiments_config.PRESETS['quick'], '/tmp/x', grid)
     assert all(j.setting.endswith('-grid20x15r30') for j in jobs)
     for _, plumes in experiments._episodes(s, 0, 2):
         assert all(sc.grid == grid for sc in plumes.values())

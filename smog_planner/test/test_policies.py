@@ -8,19 +8,16 @@ from smog_common.grid import Grid
 from smog_drone_sim.kinematics import LAND, Fleet
 from smog_planner.c51 import BatchedC51
 from smog_planner.env import SmogParallelEnv
+from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre
 from smog_planner.observation import obs_dim
 from smog_planner.policies import (
-    GreedyVariance,
-    GreedyVariancePerMetre,
     Lawnmower,
     LearnedPolicy,
     RandomNavigation,
-    TeamView,
     make_policy,
     run_episode,
-    view_from_env,
-    view_from_state,
 )
+from smog_planner.team_view import TeamView, view_from_env, view_from_state
 
 GRID = Grid()
 N_CELLS = GRID.n

@@ -16,17 +16,10 @@ from smog_planner.c51 import BatchedC51, CheckpointError, support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
 from smog_planner.replay import MultiAgentReplayBuffer
-from smog_planner.train import (
-    METRIC_COLUMNS,
-    TrainConfig,
-    Trainer,
-    evaluate,
-    preset,
-    read_metrics,
-    support_for,
-    train,
-)
-from smog_planner.train_cli import main, plot_curves
+from smog_planner.train import TrainConfig, Trainer, evaluate, preset, support_for, train
+from smog_planner.train_cli import main
+from smog_planner.train_files import METRIC_COLUMNS, read_metrics
+from smog_planner.train_plots import plot_curves
 
 
 def _rows(path):
