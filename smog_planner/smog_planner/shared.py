@@ -43,6 +43,9 @@ class SharedPolicy(Policy):
             self._last = (key, np.asarray(self.policy.joint_actions(view)))
         return self._last[1].copy()
 
+    def __getattr__(self, name):   # the rest of the policy's (a learner's, e.g.), as it is
+        return getattr(self.policy, name)
+
 
 class SharedPolicies:
     """make_policy for the nodes of one process: one SharedPolicy per mode and settings."""

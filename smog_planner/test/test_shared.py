@@ -56,3 +56,16 @@ def test_one_shared_policy_per_mode_and_settings():
     assert policies('greedy_variance_per_m', delta=0.014, alpha=0.3) is a
     assert policies('greedy_variance_per_m', alpha=0.5, delta=0.014) is not a
     assert (a.name, a.needs_background) == ('greedy_variance_per_m', True)
+
+
+def test_a_shared_learned_policy_is_fitted_to_the_grid_like_its_own():
+    """What the policy node does at start (PolicyParams.fit reads the policy's learner)."""
+    import os
+
+    from smog_planner.params import PolicyParams
+    shipped = os.path.join(os.path.dirname(__file__), '..', 'checkpoints',
+                           'da-iql-cells-3x2000.pt')
+    p = PolicyParams(mode='greedy', checkpoint=shipped, grid_width=20, grid_height=15,
+                     resolution=30.0)
+    shared = p.fit(SharedPolicies()('greedy', **p.policy_kwargs()))
+    assert shared.learner.n_actions == 20 * 15 + 1
