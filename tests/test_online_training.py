@@ -106,7 +106,10 @@ def _same_computation(run, tmp_path, name, **mission):
     for i, net in enumerate(ros_nets):
         assert net.train_step == offline.train_step > 0
         for ours, theirs in zip(net.params, offline.params):
-            torch.testing.assert_close(ours[0], theirs[i], rtol=0, atol=1e-5)
+            # One agent's network against row i of N batched ones: float32 BLAS blocks a
+            # batch of 1 and of N differently, and Adam's g / sqrt(v) magnifies the rounding
+            # where v is small (1.2e-5 seen on an AMD EPYC); the actions above are exact.
+            torch.testing.assert_close(ours[0], theirs[i], rtol=0, atol=1e-4)
 
 
 def test_online_training_is_the_in_process_trainers_computation(online_run, tmp_path):

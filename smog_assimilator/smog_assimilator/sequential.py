@@ -29,16 +29,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import LinAlgError, cho_solve, solve_triangular
 
-from .blue import (
-    BlueParams,
-    BlueResult,
-    _analyse,
-    _as_float_vector,
-    _as_index_vector,
-    _merge,
-    blue_analysis,
-    factor,
-)
+from .blue import BlueParams, BlueResult, _analyse, _merge, blue_analysis, factor
+from .validation import _as_float_vector, _as_index_vector
 
 __all__ = ['SequentialBlue']
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smog_assimilator import blue as blue_mod
+from smog_assimilator import correlation
 from smog_assimilator.blue import BlueParams, BlueResult, blue_analysis, newest_groups
 
 FLOOR = BlueParams(alpha=1.0, delta=1.0).sigma_floor
@@ -99,16 +99,16 @@ def test_grid_path_equals_point_path_anisotropic_offset_grid():
 
 def test_grid_detection():
     coords = grid_coords(7, 9)
-    assert blue_mod._detect_grid(coords) == (7, 9, 50.0, 50.0)
-    assert blue_mod._detect_grid(coords[::-1].copy()) == (7, 9, 50.0, 50.0)  # both axes flipped
+    assert correlation._detect_grid(coords) == (7, 9, 50.0, 50.0)
+    assert correlation._detect_grid(coords[::-1].copy()) == (7, 9, 50.0, 50.0)  # both axes flipped
     perm = np.random.default_rng(0).permutation(len(coords))
-    assert blue_mod._detect_grid(coords[perm]) is None
+    assert correlation._detect_grid(coords[perm]) is None
     col_major = coords.reshape(7, 9, 2).transpose(1, 0, 2).reshape(-1, 2)
-    assert blue_mod._detect_grid(col_major) is None
+    assert correlation._detect_grid(col_major) is None
     jittered = coords.copy()
     jittered[5, 0] += 1e-3
-    assert blue_mod._detect_grid(jittered) is None
-    assert blue_mod._detect_grid(np.zeros((4, 2))) is None
+    assert correlation._detect_grid(jittered) is None
+    assert correlation._detect_grid(np.zeros((4, 2))) is None
 
 
 def test_memory_stays_far_below_dense_b():

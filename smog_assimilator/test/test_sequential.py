@@ -219,7 +219,7 @@ def test_assimilation_updates_without_refactoring(monkeypatch):
 
     monkeypatch.setattr(seq_mod, 'factor', factor)
     monkeypatch.setattr(seq_mod, 'blue_analysis', no_resolve)
-    monkeypatch.setattr(blue_mod, '_sweep', sweep)
+    monkeypatch.setattr(blue_mod, '_sweep', sweep)  # correlation._sweep as _analyse calls it
     for t, (cells, sensed) in enumerate(_flights(grid, 8, 30, rng)):
         a.assimilate(t, cells, truth[cells], sensed)
     assert a._blue.obs_cells.size > 30 and sizes and max(sizes) <= 8

@@ -38,6 +38,7 @@ from smog_assimilator.assimilation import SCHEMES
 from smog_common import topics
 from smog_common.convert import map_grid, map_values
 from smog_common.grid import Grid
+from smog_common.state_form import StateIn, state_problem
 
 __all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'Unproven', 'collect', 'problems',
            'read_recording', 'result_line', 'slot_limit', 'summarize', 'summarize_episode']
@@ -307,14 +308,6 @@ def _on_map(p, grid) -> bool:
     return _finite(p.x, p.y) and x0 <= p.x <= x1 and y0 <= p.y <= y1
 
 
-def _check_map(m, grid, name='map') -> Optional[str]:
-    if _map_grid(m) != grid or len(m.data) != grid.n:
-        return f'its {name} is not the mission\'s {grid.width} x {grid.height} map'
-    if not np.all(np.isfinite(map_values(m))):
-        return f'its {name} has values that are not finite'
-    return None
-
-
 def _check_ids(ids) -> Optional[str]:
     if not ids or len(set(ids)) != len(ids):
         return f'drone_ids {list(ids)} are empty or repeat one'
@@ -322,23 +315,23 @@ def _check_ids(ids) -> Optional[str]:
 
 
 def _check_background(m, topic, grid) -> Optional[str]:
-    return _check_map(m, grid)
+    if _map_grid(m) != grid or len(m.data) != grid.n:
+        return f'its map is not the mission\'s {grid.width} x {grid.height} map'
+    if not np.all(np.isfinite(map_values(m))):
+        return 'its map has values that are not finite'
+    return None
 
 
 def _check_state(m, topic, grid) -> Optional[str]:
-    k = len(m.drone_ids)
-    if not len(m.positions) == len(m.budgets) == len(m.active) == k:
-        return 'drone_ids, positions, budgets and active differ in length'
-    if len(getattr(m, 'lost', ())) not in (0, k):   # none in a recording made before it
+    # The nodes' check (smog_common/state_form.py), on the mission's grid.
+    try:
+        why = state_problem(StateIn.from_msg(m, grid.n), grid)
+    except ValueError as exc:   # fields not one per drone, a map it cannot convert
+        return str(exc)
+    # Only the report reads lost (none in a recording made before it).
+    if why is None and len(getattr(m, 'lost', ())) not in (0, len(m.drone_ids)):
         return 'lost differs in length from drone_ids'
-    if not all(_on_map(p, grid) for p in m.positions):
-        return 'a position off the map'
-    if not (_finite(*m.budgets) and min(m.budgets, default=0) >= 0):
-        return 'a budget that is not finite and >= 0'
-    if bool(m.done) == any(m.active):
-        return 'done must say that no drone is active'
-    return (_check_ids(m.drone_ids) or _check_map(m.analysis, grid, 'analysis')
-            or _check_map(m.variance, grid, 'variance'))
+    return why
 
 
 def _check_rewards(m, topic, grid) -> Optional[str]:

@@ -4,11 +4,9 @@ everything a state carries is checked before it changes anything, so a forged, s
 malformed state leaves the node as it was and the genuine state that follows is still taken.
 
 A state is refused when
-- its shape is wrong ('invalid'): not one id, position, budget and active flag per drone,
-  ids not distinct, this drone not among them, analysis and variance not of one grid, or not
-  of the known grid (the background's or the first accepted state's), a position off it;
-- its values are ('invalid'): an analysis, variance or budget not finite, a variance or
-  budget below 0, `done` while a drone is active or not done while none is;
+- it is malformed ('invalid'): its shape or values, as state_form.state_problem judges them
+  on the known grid (the background's or the first accepted state's), or this drone is not
+  among its drones;
 - it is out of order. The assimilator publishes every state of an episode, one step after
   the other, and starts the next episode, at step 0, only after the done state. So an older
   episode or step is 'stale'; the current key again is a 'duplicate' (a re-send: the same
@@ -27,64 +25,15 @@ known grid bounds them, or `max_cells` before any grid is known.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
-from .convert import map_grid, map_values, max_message_bytes, xy
+from .convert import max_message_bytes
 from .diagnostics import Verdict
 from .grid import Grid
-
-
-@dataclass(frozen=True)
-class StateIn:
-    """The fields of a GlobalState message the nodes use (from_msg)."""
-
-    episode: int
-    step: int
-    drone_ids: tuple
-    xy: np.ndarray        # (N, 2) positions, ENU m
-    budgets: np.ndarray   # (N,) m
-    active: np.ndarray    # (N,) bool
-    grid: Grid            # the analysis map's
-    variance_grid: Grid
-    x_a: np.ndarray       # (n,) ppm
-    variance: np.ndarray  # (n,) ppm^2
-    done: bool
-
-    @classmethod
-    def from_msg(cls, m, max_cells: int) -> StateIn:
-        """The fields of a smog_msgs/GlobalState; ValueError for maps it cannot convert."""
-        return cls(int(m.episode), int(m.step), tuple(m.drone_ids), xy(m.positions),
-                   np.asarray(m.budgets, np.float64), np.asarray(m.active, bool),
-                   map_grid(m.analysis), map_grid(m.variance),
-                   map_values(m.analysis, max_cells), map_values(m.variance, max_cells),
-                   bool(m.done))
-
-    @property
-    def key(self) -> tuple[int, int]:
-        return (self.episode, self.step)
-
-    @cached_property
-    def cells(self) -> np.ndarray:
-        """(N,) the drones' cells (of a judged state: on the grid)."""
-        return np.asarray(self.grid.cell_of(self.xy[:, 0], self.xy[:, 1]),
-                          np.int64).reshape(-1)
-
-    def same_as(self, other: StateIn) -> bool:
-        return (self.key == other.key and self.drone_ids == other.drone_ids
-                and self.done == other.done and self.grid == other.grid
-                and self.variance_grid == other.variance_grid
-                and all(np.array_equal(getattr(self, f), getattr(other, f))
-                        for f in ('xy', 'budgets', 'active', 'x_a', 'variance')))
-
+from .state_form import StateIn, grid_text, state_problem
 
 _OK = Verdict('accepted')
-
-
-def _grid_text(g: Grid) -> str:
-    return f'{g.width} x {g.height} grid of {g.resolution:g} m at {g.origin}'
 
 
 class StateGate:
@@ -118,13 +67,12 @@ class StateGate:
     # ------------------------------------------------------------------------ states
     def judge(self, s: StateIn) -> Verdict:
         """Whether s may be answered; changes nothing."""
-        return self._verdict(s, self._shape(s) or self._values(s) or self._order(s)
-                             or self._plausible(s))
+        return self._verdict(s, self._form(s) or self._order(s) or self._plausible(s))
 
     def judge_form(self, s: StateIn) -> Verdict:
         """Whether s is well formed (its shape and values), whatever states came before it:
         for a node that takes only some states (the drone, those ahead of it)."""
-        return self._verdict(s, self._shape(s) or self._values(s))
+        return self._verdict(s, self._form(s))
 
     @staticmethod
     def _verdict(s: StateIn, v: Verdict | None) -> Verdict:
@@ -143,46 +91,12 @@ class StateGate:
             self.grid = s.grid
         return np.concatenate([self.observed[t] for t in sorted(self.observed)])
 
-    def _shape(self, s: StateIn) -> Verdict | None:
-        for name in ('episode', 'step'):
-            v = getattr(s, name)
-            if isinstance(v, bool) or int(v) != v or v < 0:
-                return Verdict('invalid', f'{name} {v!r} is not an integer >= 0')
-        n = len(s.drone_ids)
-        lengths = (s.xy.shape, s.budgets.shape, s.active.shape)
-        if n == 0 or lengths != ((n, 2), (n,), (n,)):
-            return Verdict('invalid', f'{n} drone ids, {len(s.xy)} positions, '
-                                      f'{s.budgets.size} budgets, {s.active.size} active flags')
-        if len(set(s.drone_ids)) != n:
-            return Verdict('invalid', f'drone ids not distinct: {list(s.drone_ids)}')
-        if self.drone_id not in s.drone_ids:
-            return Verdict('invalid', f'{self.drone_id} is not among {list(s.drone_ids)}')
-        if s.variance_grid != s.grid:
-            return Verdict('invalid', f'analysis on a {_grid_text(s.grid)}, variance on a '
-                                      f'{_grid_text(s.variance_grid)}')
-        if self.grid is not None and s.grid != self.grid:
-            return Verdict('invalid', f'maps on a {_grid_text(s.grid)}, not the '
-                                      f'{_grid_text(self.grid)} of this mission')
-        if s.x_a.shape != (s.grid.n,) or s.variance.shape != (s.grid.n,):
-            return Verdict('invalid', f'{s.x_a.size} analysis and {s.variance.size} variance '
-                                      f'values for {s.grid.n} cells')
-        try:
-            s.grid.cell_of(s.xy[:, 0], s.xy[:, 1])
-        except ValueError as e:
-            return Verdict('invalid', f'a drone off the map: {e}')
-        return None
-
-    def _values(self, s: StateIn) -> Verdict | None:
-        for name, v in (('analysis', s.x_a), ('variance', s.variance), ('budget', s.budgets)):
-            if not np.all(np.isfinite(v)):
-                return Verdict('invalid', f'{np.count_nonzero(~np.isfinite(v))} {name} values '
-                                          'not finite')
-            if name != 'analysis' and np.any(v < 0):
-                return Verdict('invalid', f'{name} below 0: {v[v < 0][:3].tolist()}')
-        if bool(s.done) == bool(s.active.any()):
-            return Verdict('invalid', f'done {s.done} with {np.count_nonzero(s.active)} of '
-                                      f'{s.active.size} drones active')
-        return None
+    def _form(self, s: StateIn) -> Verdict | None:
+        """state_form's check on the known grid, then whether s is this drone's."""
+        why = state_problem(s, self.grid)
+        if why is None and self.drone_id not in s.drone_ids:
+            why = f'{self.drone_id} is not among {list(s.drone_ids)}'
+        return None if why is None else Verdict('invalid', why)
 
     def _order(self, s: StateIn) -> Verdict | None:
         last = self.last
@@ -235,7 +149,7 @@ class StateGate:
     def judge_background(self, grid: Grid, values: np.ndarray) -> Verdict:
         """Whether a background map x_b may replace the current one; changes nothing."""
         if self.grid is not None and grid != self.grid:
-            return Verdict('invalid', f'a {_grid_text(grid)}, not the {_grid_text(self.grid)} '
+            return Verdict('invalid', f'a {grid_text(grid)}, not the {grid_text(self.grid)} '
                                       'of this mission')
         if values.shape != (grid.n,):
             return Verdict('invalid', f'{values.size} values for {grid.n} cells')

@@ -16,7 +16,8 @@ from smog_common.diagnostics import Refusals, diagnostics_msg
 from smog_common.mission import mission_grid, scenario_of_episode
 from smog_common.params import declare
 from smog_common.spin import run
-from smog_common.state_gate import StateGate, StateIn
+from smog_common.state_form import StateIn
+from smog_common.state_gate import StateGate
 from smog_msgs.msg import DroneStatus, EpisodeStart, GlobalState, Waypoint
 
 from . import vehicle_topics
@@ -91,12 +92,14 @@ class DroneNode(Node):
             self.security.take(topics.GLOBAL_STATE, m, 'global state', self.take_state)
 
     def take_state(self, m: GlobalState):
-        # The policies' judge (smog_common/state_gate.py): a malformed state (done while
-        # drones fly, a budget below 0, off the grid...) is no record to take up.
+        # The policies' check of a state's form (smog_common/state_form.py, through their
+        # gate): a malformed state (done while drones fly, a budget below 0, off the
+        # grid...) is no record to take up.
         try:
             s = StateIn.from_msg(m, self.core.grid.n)
         except ValueError as e:
-            return self.refusals.refuse('invalid', 'global state', str(e))
+            return self.refusals.refuse('invalid', 'global state',
+                                        f'episode {m.episode} step {m.step}: {e}')
         v = self.gate.judge_form(s)
         if not v.accepted:
             return self.refusals.refuse(v.kind, 'global state', v.reason)

@@ -4,8 +4,8 @@ The paper's observation is the analysis map x_a / max(x_a) with positions and bu
 network must learn from it, for each of the 101 actions separately, where the information
 is and what it costs to get there. Here each action a of drone i gets F = N_FEATURES numbers
 that mean the same thing on every plume and in every cell, and one network shared by the
-actions scores them (c51.C51Config.cell_features): what it learns about one cell holds for
-all cells. For a cell c (distances d from the drone's cell, D the grid's diagonal):
+actions scores them (c51_config.C51Config.cell_features): what it learns about one cell
+holds for all cells. For a cell c (distances d from the drone's cell, D the grid's diagonal):
 
  0 g_c / max g          variance reduction of one more reading at c (the greedy's score,
                         GreedyVariance.variance_reductions), relative to the best legal cell

@@ -7,7 +7,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .c51 import BatchedC51, C51Config
+from .c51 import BatchedC51
+from .c51_config import C51Config
 from .checkpoint import CheckpointError, restore_rng
 from .replay import MultiAgentReplayBuffer
 

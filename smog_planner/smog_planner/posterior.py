@@ -60,7 +60,8 @@ import math
 
 import numpy as np
 
-from smog_assimilator.blue import _MAX_JITTER, BlueParams, _GridCorr, factor
+from smog_assimilator.blue import _MAX_JITTER, BlueParams, factor
+from smog_assimilator.correlation import _GridCorr
 from smog_common.grid import Grid
 
 __all__ = ['GridPosterior', 'POSTERIOR_MAX_BYTES', 'merged_keys']

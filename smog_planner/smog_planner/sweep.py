@@ -137,11 +137,40 @@ def run_jobs(fn: Callable[[Job], dict], jobs: Iterable[Job], out_dir, *,
     there must be able to import fn's module.  A job that raises is logged and not stored;
     the others go on, and a RuntimeError naming the failed keys is raised at the end.
     """
+    jobs = _checked_jobs(fn, jobs, workers, ray_address)
+    keys = [j.key for j in jobs]
+    job_dir = os.path.join(os.fspath(out_dir), "jobs")
+    os.makedirs(job_dir, exist_ok=True)
+    records, pending = _stored_records(jobs, job_dir, log)
+    if not pending:
+        log(f"[sweep] {len(jobs)} jobs: all already done (resumed)")
+        return {key: records[key] for key in keys}
+    workers, where = _placement(workers, ray_address, len(pending))
+    log(f"[sweep] {len(jobs)} jobs: {len(records)} already done (resumed), "
+        f"{len(pending)} to run {where}")
+
+    progress = _Progress(job_dir, records, len(pending), log)
+    if ray_address is not None:
+        _run_on_ray(fn, pending, ray_address, workers, progress.finish)
+    elif workers == 0:
+        for job in pending:
+            progress.finish(job, _run_one(fn, job))
+    else:
+        _run_in_pool(fn, pending, workers, progress.finish)
+
+    if progress.failed:
+        raise RuntimeError(f"{len(progress.failed)} of {len(pending)} jobs failed (not stored, "
+                           f"so a rerun retries them): {', '.join(progress.failed)}")
+    return {key: records[key] for key in keys}  # in the order asked, not as finished
+
+
+def _checked_jobs(fn: Callable[[Job], dict], jobs: Iterable[Job], workers: int | None,
+                  ray_address: str | None) -> list[Job]:
+    """The jobs as a list, once they and run_jobs' other arguments are checked."""
     jobs = list(jobs)
     if not all(isinstance(j, Job) for j in jobs):
         raise TypeError("jobs must all be Job instances")
-    keys = [j.key for j in jobs]
-    dupes = sorted(k for k, count in Counter(keys).items() if count > 1)
+    dupes = sorted(k for k, count in Counter(j.key for j in jobs).items() if count > 1)
     if dupes:
         raise ValueError(f"duplicate jobs: {', '.join(dupes)}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
@@ -157,9 +186,13 @@ def run_jobs(fn: Callable[[Job], dict], jobs: Iterable[Job], out_dir, *,
         except (pickle.PicklingError, AttributeError, TypeError) as e:
             raise ValueError(f"worker processes need a module-level job function, not "
                              f"{fn!r} ({e}); or pass workers=0") from e
+    return jobs
 
-    job_dir = os.path.join(os.fspath(out_dir), "jobs")
-    os.makedirs(job_dir, exist_ok=True)
+
+def _stored_records(jobs: Sequence[Job], job_dir: str, log: Callable[[str], Any]
+                    ) -> tuple[dict[str, dict], list[Job]]:
+    """({key: record} of the jobs already stored in `job_dir`, the jobs still to run); a
+    stored file of the same key but other parameters is refused (ValueError)."""
     records: dict[str, dict] = {}
     pending: list[Job] = []
     conflicts: list[str] = []
@@ -181,67 +214,69 @@ def run_jobs(fn: Callable[[Job], dict], jobs: Iterable[Job], out_dir, *,
         raise ValueError(
             "stored results were made by other parameters than these jobs have: "
             + ", ".join(conflicts) + "; delete those files or use another out_dir")
+    return records, pending
 
-    if not pending:
-        log(f"[sweep] {len(jobs)} jobs: all already done (resumed)")
-        return {key: records[key] for key in keys}
+
+def _placement(workers: int | None, ray_address: str | None, n_pending: int
+               ) -> tuple[int | None, str]:
+    """(workers, where the jobs run, in words): the local default is one worker per core,
+    at most one per job."""
     if ray_address is not None:
-        where = "on Ray" + (" (local)" if ray_address == "local" else f" at {ray_address}")
-    elif workers == 0:
-        where = "serially in this process"
-    else:
-        workers = workers or min(len(pending), os.cpu_count() or 1)
-        where = f"on {workers} local worker{'s' if workers > 1 else ''}"
-    log(f"[sweep] {len(jobs)} jobs: {len(records)} already done (resumed), "
-        f"{len(pending)} to run {where}")
+        return workers, "on Ray" + (" (local)" if ray_address == "local"
+                                    else f" at {ray_address}")
+    if workers == 0:
+        return workers, "serially in this process"
+    workers = workers or min(n_pending, os.cpu_count() or 1)
+    return workers, f"on {workers} local worker{'s' if workers > 1 else ''}"
 
-    t_start = time.monotonic()
-    failed: list[str] = []
-    done = 0
 
-    def finish(job: Job, out: dict) -> None:
+class _Progress:
+    """Stores each finished job's record (or reports its failure) and logs the progress."""
+
+    def __init__(self, job_dir: str, records: dict[str, dict], n_pending: int,
+                 log: Callable[[str], Any]):
+        self.job_dir, self.records, self.n_pending, self.log = job_dir, records, n_pending, log
+        self.failed: list[str] = []
+        self.done = 0
+        self.t_start = time.monotonic()
+
+    def finish(self, job: Job, out: dict) -> None:
         """Store (or report) one finished job and log the progress."""
-        nonlocal done
-        done += 1
-        head = f"[sweep] {done}/{len(pending)}"
+        self.done += 1
+        head = f"[sweep] {self.done}/{self.n_pending}"
         what = f"{job.method} {job.setting} seed {job.seed}"
         if "error" in out:
-            failed.append(job.key)
+            self.failed.append(job.key)
             lines = out["error"].rstrip().splitlines()
-            log(f"{head} FAILED: {what} ({job.key}):\n" + "\n".join("    " + ln for ln in lines))
+            self.log(f"{head} FAILED: {what} ({job.key}):\n"
+                     + "\n".join("    " + ln for ln in lines))
             return
         text = json.dumps({"job": job.to_dict(), **out}, indent=1) + "\n"
-        write_atomic(os.path.join(job_dir, job.key + ".json"), text)
-        records[job.key] = json.loads(text)  # as a resumed run would return it
-        elapsed = time.monotonic() - t_start
-        left = len(pending) - done
-        tail = (f"eta {_duration(elapsed / done * left)}" if left
-                else f"all {len(pending)} in {_duration(elapsed)}")
-        log(f"{head} done: {what} in {_duration(out['wall_s'])} ({tail})")
+        write_atomic(os.path.join(self.job_dir, job.key + ".json"), text)
+        self.records[job.key] = json.loads(text)  # as a resumed run would return it
+        elapsed = time.monotonic() - self.t_start
+        left = self.n_pending - self.done
+        tail = (f"eta {_duration(elapsed / self.done * left)}" if left
+                else f"all {self.n_pending} in {_duration(elapsed)}")
+        self.log(f"{head} done: {what} in {_duration(out['wall_s'])} ({tail})")
 
-    if ray_address is not None:
-        _run_on_ray(fn, pending, ray_address, workers, finish)
-    elif workers == 0:
-        for job in pending:
-            finish(job, _run_one(fn, job))
-    else:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_limit_threads,
-                                   mp_context=multiprocessing.get_context("spawn"))
-        try:
-            futures = {pool.submit(_run_one, fn, job): job for job in pending}
-            for future in as_completed(futures):
-                try:
-                    out = future.result()
-                except Exception as e:  # BrokenProcessPool: a worker died (killed, memory)
-                    out = {"error": f"{type(e).__name__}: {e}"}
-                finish(futures[future], out)
-        finally:  # on Ctrl-C, do not start the jobs still queued
-            pool.shutdown(wait=True, cancel_futures=True)
 
-    if failed:
-        raise RuntimeError(f"{len(failed)} of {len(pending)} jobs failed (not stored, so a "
-                           f"rerun retries them): {', '.join(failed)}")
-    return {key: records[key] for key in keys}  # in the order asked, not as finished
+def _run_in_pool(fn, pending: list[Job], workers: int,
+                 finish: Callable[[Job, dict], None]) -> None:
+    """Run the jobs in `workers` local spawned processes, handing each to `finish` as soon
+    as it is done."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_limit_threads,
+                               mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {pool.submit(_run_one, fn, job): job for job in pending}
+        for future in as_completed(futures):
+            try:
+                out = future.result()
+            except Exception as e:  # BrokenProcessPool: a worker died (killed, memory)
+                out = {"error": f"{type(e).__name__}: {e}"}
+            finish(futures[future], out)
+    finally:  # on Ctrl-C, do not start the jobs still queued
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_on_ray(fn, pending: list[Job], ray_address: str, workers: int | None,

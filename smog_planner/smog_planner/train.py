@@ -5,11 +5,12 @@
     python -m smog_planner.train_cli --preset paper --out runs/paper --resume --steps 200000
     python -m smog_planner.train_cli --preset paper --out runs/a07 --alpha 0.7 --scheme equal_split
 
-Read top to bottom like a CleanRL script: config and presets, support bounds, the env as N
-rows, evaluation, the run's state, then `Trainer` (`fresh` / `resume`,
-`step`, `evaluate`, `save`, `run`) and `train`, which runs one.  The per-step learning
-schedule is learner.Learner; the command line is train_cli.py, the plots train_plots.py and
-the files' names train_files.py.  Outputs in --out:
+Read top to bottom like a CleanRL script: the env as N rows (`TeamRows`), evaluation, the
+session's `Setup`, then `Trainer` (`fresh` / `resume`, `step`, `evaluate`, `save`, `run`)
+and `train`, which runs one.  The config and presets are train_config.py, the per-step
+learning schedule learner.Learner, the loop's state and the checkpoint set train_state.py;
+the command line is train_cli.py, the plots train_plots.py and the files' names
+train_files.py.  Outputs in --out:
 
     metrics.csv         one row per evaluation (columns: METRIC_COLUMNS)
     curves.png          eval MAE(x_a) vs step (mean +- std band), MAE(x_b) line, baselines
@@ -25,8 +26,8 @@ holds `learning_starts` transitions.  total_steps counts env steps, not updates 
 preset's 300 steps with learning_starts 100 make 201 updates); as in TF-Agents' C51 tutorial,
 one collect step per training iteration.
 
-Choices the paper leaves open (on top of those documented in c51.py)
---------------------------------------------------------------------
+Choices the paper leaves open (on top of those documented in c51_config.py)
+---------------------------------------------------------------------------
 * Episodes: each starts from new random distinct cells (paper III.C), drawn as the ROS
   assimilator's Coordinator draws them: random_start_cells(episode_rng, n_cells, N) per
   episode from episode_rng = default_rng(mission.seed), and training episode k is env
@@ -34,7 +35,7 @@ Choices the paper leaves open (on top of those documented in c51.py)
   does).  So the in-process trainer flies exactly the episodes an online training over ROS
   2 of the same mission flies.  The background x_b is the mission's (one simulated map per
   mission, as the paper).
-* Random streams: all per agent (learner.agent_streams, c51.agent_init_seed): initial
+* Random streams: all per agent (learner.agent_streams, c51_config.agent_init_seed): initial
   weights, epsilon-greedy draws and replay sampling of drone i depend on (seed, i) only, and
   a drone draws nothing once landed.  A drone's policy node training its own 1-agent learner
   from the same transitions therefore acts and learns exactly as its row here.
@@ -79,84 +80,57 @@ Choices the paper leaves open (on top of those documented in c51.py)
     the analysis beats the background, and a drone flies at most T = floor(B_max /
     resolution) + 1 slots, so support_bounds(0, 1, gamma, horizon=T, margin=0.05).
   v_min / v_max given in the C51 overrides replace the rule.
-* Checkpoints (every checkpoint_every steps and at the end) are a *set*: replay.npz (if
-  save_replay), checkpoint.pt, then trainer_state.json, each written atomically
-  (checkpoint.write_atomic).  The state names the step; on resume the learner's env_step and
-  the buffer's total_added must agree with it, otherwise CheckpointError (a crash between the
-  writes).  A checkpoint may fall mid-episode: the state keeps the episode's start cells and
-  the joint actions so far, and resume replays them as the same env episode (the env is
-  deterministic given those), checked against a fingerprint of the observations.  With the
-  buffer saved, a resumed run is bit-identical to an uninterrupted one on CPU; without it,
-  resume starts from an empty buffer (learning pauses until it holds learning_starts
-  transitions again) and says so.
+* Checkpoints (every checkpoint_every steps and at the end) are a *set* of files, written
+  and resumed as one, mid-episode too: train_state.py.
 """
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Optional
 
 import numpy as np
 import torch
 
 from smog_assimilator.blue import BlueParams
-from smog_common.mission import random_start_cells
 from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
 from smog_drone_sim.scenario import mission_background, scenario_from
 
-from .c51 import BatchedC51, C51Config
-from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
+from .c51 import BatchedC51
+from .c51_config import C51Config
+from .checkpoint import CheckpointError, write_atomic
 from .env import SmogParallelEnv
 from .features import N_FEATURES, CellFeatures, act_in_turn
 from .greedy import GreedyVariance, GreedyVariancePerMetre
 from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import Lawnmower, LearnedPolicy, RandomNavigation, run_episode
-from .replay import MultiAgentReplayBuffer
 from .team_view import view_from_env
-from .train_config import (
-    PRESETS,
-    RESUMABLE_FIELDS,
-    TrainConfig,
-    c51_config,
-    preset,
-    support_for,
-)
-from .train_files import (
-    CHECKPOINT_NAME,
-    METRIC_COLUMNS,
-    REPLAY_NAME,
-    STATE_NAME,
-    RunFiles,
-    read_metrics,
-    truncate_metrics,
-)
+from .train_config import PRESETS, TrainConfig, c51_config, preset, support_for
+from .train_files import METRIC_COLUMNS, RunFiles, read_metrics, truncate_metrics
 from .train_plots import plot_curves
+from .train_state import (
+    Episode,
+    LoopState,
+    RowAccumulator,
+    fingerprint,
+    load_net,
+    load_replay,
+    load_state,
+    write_state,
+)
 
-__all__ = ["TrainConfig", "PRESETS", "preset", "Trainer", "train", "saved_config", "evaluate",
+__all__ = ["TrainConfig", "PRESETS", "preset", "Trainer", "train", "evaluate",
            "support_for", "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
 
-STATE_FORMAT = "smog_planner.train.TrainerState"
-STATE_VERSION = 2  # 2: episodes by start cells, one explore RNG state per agent
+
 # ============================================================================ small helpers
-def _fingerprint(*arrays: np.ndarray) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
-def _mean(xs: Sequence[float]) -> float:
-    return float(np.mean(xs)) if len(xs) else float("nan")
-
-
 def _fmt(v) -> str:
     if isinstance(v, (bool, np.bool_, int, np.integer)):
         return str(int(v))
@@ -167,7 +141,7 @@ def _print(s: str) -> None:
     print(s, flush=True)
 
 
-class _Team:
+class TeamRows:
     """The env seen as N fixed rows: observations and masks of all drones, landed ones
     keeping the last observation they got (see "Landed drones" in the module doc).
 
@@ -257,64 +231,7 @@ def _baselines(cfg: TrainConfig, env: SmogParallelEnv, seeds: Sequence[int],
     return out
 
 
-# ============================================================================ run state
-@dataclass
-class Episode:
-    """The training episode in flight; its start cells and joint actions replay it on resume."""
-
-    start_cells: list[int]
-    actions: list[list[int]]
-    returns: list[float]     # per agent, undiscounted, live slots only
-    team_return: float
-
-    @classmethod
-    def start(cls, rng: np.random.Generator, n_cells: int, n_agents: int) -> Episode:
-        """The next episode, its start cells drawn as the assimilator's Coordinator does."""
-        return cls(random_start_cells(rng, n_cells, n_agents).tolist(), [], [0.0] * n_agents,
-                   0.0)
-
-
-@dataclass
-class Tally:
-    """What the next metrics row averages: the updates and episodes since the previous row."""
-
-    loss_sum: float = 0.0
-    q_sum: float = 0.0
-    n_updates: int = 0
-    returns: list[float] = field(default_factory=list)       # mean over agents, per episode
-    team_returns: list[float] = field(default_factory=list)
-    maes: list[float] = field(default_factory=list)
-    epsilon: float = float("nan")                            # of the last step
-
-    def add_update(self, u: dict[str, Any]) -> None:
-        self.loss_sum += float(np.mean(u["loss"]))
-        self.q_sum += float(np.mean(u["q_taken"]))
-        self.n_updates += 1
-
-    def add_episode(self, ep: Episode, mae: float) -> None:
-        self.returns.append(float(np.mean(ep.returns)))
-        self.team_returns.append(ep.team_return)
-        self.maes.append(mae)
-
-    def row(self) -> dict[str, float]:
-        n = self.n_updates
-        return {"epsilon": self.epsilon, "mean_return": _mean(self.returns),
-                "team_return": _mean(self.team_returns), "train_mae": _mean(self.maes),
-                "loss": self.loss_sum / n if n else float("nan"),
-                "q_taken": self.q_sum / n if n else float("nan")}
-
-
-@dataclass
-class LoopState:
-    """The training loop's state besides the learner: what trainer_state.json restores."""
-
-    episodes: int                       # training episodes finished
-    wall_before: float                  # training wall time of the earlier sessions (s)
-    episode: Episode
-    tally: Tally
-    episode_rng: np.random.Generator    # start cells of the training episodes
-
-
+# ============================================================================ session
 @dataclass
 class Setup:
     """What a session builds from its TrainConfig before the learner: envs, the C51 config
@@ -322,7 +239,7 @@ class Setup:
 
     cfg: TrainConfig
     files: RunFiles
-    team: _Team                  # the training env as N rows
+    team: TeamRows               # the training env as N rows
     eval_env: SmogParallelEnv
     c51: C51Config
     support_rule: str
@@ -355,7 +272,7 @@ class Setup:
             c51, rule = c51_config(cfg, x_b, env.grid.resolution)
         m = cfg.mission
         feats = CellFeatures(m.alpha, m.delta, m.v0) if c51.cell_features else None
-        s = cls(cfg, RunFiles.in_folder(cfg.out), _Team(env, feats, cfg.reward_norm), eval_env,
+        s = cls(cfg, RunFiles.in_folder(cfg.out), TeamRows(env, feats, cfg.reward_norm), eval_env,
                 c51, rule, seeds, t_start, eval_scenarios)
         s._log(log)
         return s
@@ -423,8 +340,8 @@ class Trainer:
         else:
             learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
         episode_rng = np.random.default_rng(cfg.mission.seed)  # the assimilator's stream
-        state = LoopState(0, 0.0, Episode.start(episode_rng, s.team.env.grid.n, n), Tally(),
-                          episode_rng)
+        state = LoopState(0, 0.0, Episode.start(episode_rng, s.team.env.grid.n, n),
+                          RowAccumulator(), episode_rng)
         s.team.reset(state.episode.start_cells, 0)
         write_atomic(files.metrics, ",".join(METRIC_COLUMNS) + "\n")
         trainer = cls(s, learner, state, log)
@@ -433,22 +350,22 @@ class Trainer:
 
     @classmethod
     def resume(cls, cfg: TrainConfig, log: Callable[[str], None] = _print) -> Trainer:
-        """Continue the run checkpointed in cfg.out where it stopped (module doc,
-        "Checkpoints"); CheckpointError if the checkpoint set is missing, bad or of
+        """Continue the run checkpointed in cfg.out where it stopped (train_state.py's
+        module doc); CheckpointError if the checkpoint set is missing, bad or of
         another run definition."""
         s = Setup.build(cfg, log)
-        st, state = _load_state(s.files.state, cfg)
+        st, state = load_state(s.files.state, cfg)
         step = st["step"]
-        net = _load_net(s, step)
-        learner = Learner(net, _load_replay(s, st.get("replay_added", step), st["replay_saved"],
-                                            log),
-                          [agent_streams(cfg.seed, i)[0] for i in net.agents])
+        net = load_net(s.files, cfg, s.c51, s.dims, step)
+        replay = load_replay(s.files, cfg, s.c51, s.dims, st.get("replay_added", step),
+                             st["replay_saved"], log)
+        learner = Learner(net, replay, [agent_streams(cfg.seed, i)[0] for i in net.agents])
         learner.restore_rngs(st["explore_rngs"], s.files.state)  # where the run left them
         # the episode in flight: same env episode, start cells and actions
         s.team.reset(state.episode.start_cells, state.episodes)
         for actions in state.episode.actions:
             s.team.step(np.asarray(actions, np.int64))
-        if _fingerprint(s.team.obs, s.team.mask) != st["fingerprint"]:
+        if fingerprint(s.team.obs, s.team.mask) != st["fingerprint"]:
             raise CheckpointError(f"{cfg.out}: the episode in flight does not replay to the saved "
                                   f"observations (env or scenario changed since the checkpoint?)")
         truncate_metrics(s.files.metrics, step, cfg.eval_every)
@@ -507,7 +424,7 @@ class Trainer:
             f.write(",".join(_fmt(row[k]) for k in METRIC_COLUMNS) + "\n")
         self._log_row(row)
         if not final:
-            self.state.tally = Tally()
+            self.state.tally = RowAccumulator()
         return row
 
     def save(self) -> None:
@@ -518,15 +435,8 @@ class Trainer:
         if self.cfg.save_replay:
             self.learner.replay.save(self.files.replay)
         net.save(self.files.checkpoint)
-        state = {"format": STATE_FORMAT, "version": STATE_VERSION, "step": self.steps,
-                 "episodes": st.episodes, "wall_time_s": self.wall_time(),
-                 "config": self.cfg.to_dict(), "replay_saved": bool(self.cfg.save_replay),
-                 "replay_added": self.learner.replay.total_added,
-                 "acc": dataclasses.asdict(st.tally), "episode": dataclasses.asdict(st.episode),
-                 "episode_rng": st.episode_rng.bit_generator.state,
-                 "explore_rngs": self.learner.rng_states(),
-                 "fingerprint": _fingerprint(self.setup.team.obs, self.setup.team.mask)}
-        write_atomic(self.files.state, json.dumps(state))
+        write_state(self.files.state, self.cfg, st, self.learner, self.wall_time(),
+                    fingerprint(self.setup.team.obs, self.setup.team.mask))
 
     def run(self, should_stop: Optional[Callable[[], bool]] = None) -> dict[str, Any]:
         """Train up to cfg.total_steps, evaluating every eval_every and checkpointing every
@@ -618,84 +528,6 @@ def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False,
     """
     trainer = Trainer.resume(cfg, log) if resume else Trainer.fresh(cfg, overwrite, log)
     return trainer.run(should_stop)
-
-
-# ============================================================================ checkpoint set
-def _read_state(path: str) -> dict[str, Any]:
-    try:
-        with open(path) as f:
-            st = json.load(f)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no trainer state to resume from (train without "
-                              f"--resume first)") from None
-    except (OSError, ValueError) as e:
-        raise CheckpointError(f"{path}: unreadable or corrupt trainer state ({e})") from e
-    check_format(st, path, STATE_FORMAT, STATE_VERSION, "trainer state")
-    return st
-
-
-def _load_state(path: str, cfg: TrainConfig) -> tuple[dict[str, Any], LoopState]:
-    """The trainer state of a run to resume, checked against the config it is resumed with."""
-    st = _read_state(path)
-    try:
-        missing = {"step", "replay_saved", "fingerprint", "explore_rngs"} - set(st)
-        if missing:
-            raise KeyError(sorted(missing))
-        saved = TrainConfig.from_dict(st["config"]).to_dict()
-        state = LoopState(int(st["episodes"]), float(st["wall_time_s"]),
-                          Episode(**st["episode"]), Tally(**st["acc"]),
-                          restore_rng(st["episode_rng"], path))
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{path}: incomplete trainer state ({type(e).__name__}: {e})") from e
-    now = cfg.to_dict()
-    diff = {k: (saved[k], now[k]) for k in saved
-            if k not in RESUMABLE_FIELDS and saved[k] != now[k]}
-    if diff:
-        raise CheckpointError(f"{path}: cannot resume with a different run definition "
-                              f"(checkpoint, now): {diff}")
-    return st, state
-
-
-def _load_net(s: Setup, step: int) -> BatchedC51:
-    n, d, a = s.dims
-    net = BatchedC51.load(s.files.checkpoint, s.cfg.device, n_agents=n, obs_dim=d, n_actions=a,
-                          config=s.c51)
-    if net.env_step != step:
-        raise CheckpointError(f"{s.cfg.out}: checkpoint set is inconsistent: {CHECKPOINT_NAME} "
-                              f"is at step {net.env_step}, {STATE_NAME} at step {step}")
-    return net
-
-
-def _load_replay(s: Setup, added: int, saved: bool, log: Callable[[str], None]
-                 ) -> MultiAgentReplayBuffer:
-    """The buffer of the checkpoint set, which must hold the `added` transitions the state
-    counts (the steps, unless the run started from an init_checkpoint's step)."""
-    n, d, a = s.dims
-    step = added
-    if not saved:
-        log(f"[train] WARNING: no replay buffer in the checkpoint: resuming at step {step} "
-            f"with an empty buffer (not an exact resume; updates pause for "
-            f"{s.c51.learning_starts} steps)")
-        # new sampling streams, per agent (not an exact resume anyway)
-        return MultiAgentReplayBuffer(n, d, a, s.c51.buffer_capacity,
-                                      [np.random.default_rng([s.cfg.seed, step, i])
-                                       for i in range(n)])
-    replay = MultiAgentReplayBuffer.load(s.files.replay, expect=dict(
-        n_agents=n, obs_dim=d, n_actions=a, capacity=s.c51.buffer_capacity))
-    if replay.total_added != added:
-        raise CheckpointError(f"{s.cfg.out}: checkpoint set is inconsistent: {REPLAY_NAME} holds "
-                              f"{replay.total_added} transitions, {STATE_NAME} counts {added}")
-    return replay
-
-
-def saved_config(out: str) -> TrainConfig:
-    """The TrainConfig of the run checkpointed in `out` (for `--resume` without repeating it)."""
-    path = os.path.join(out, STATE_NAME)
-    st = _read_state(path)
-    try:
-        return TrainConfig.from_dict(st["config"]).replace(out=out)
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{path}: unreadable or corrupt trainer state ({e})") from e
 
 
 if __name__ == "__main__":  # python -m smog_planner.train

@@ -16,8 +16,9 @@ from smog_assimilator.assimilation import BIASES, SCHEMES
 from smog_common.mission import grid_size
 
 from .checkpoint import CheckpointError
-from .train import saved_config, train
+from .train import train
 from .train_config import PRESETS, TrainConfig, preset
+from .train_state import saved_config
 
 __all__ = ["main"]
 

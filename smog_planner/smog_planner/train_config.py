@@ -15,7 +15,7 @@ from smog_assimilator.assimilation import BIASES, SCHEMES
 from smog_assimilator.blue import BlueParams
 from smog_common.mission import MissionConfig
 
-from .c51 import C51Config, support_bounds
+from .c51_config import C51Config, support_bounds
 
 #: fields that may change when a run is resumed (the rest must match the checkpoint).
 RESUMABLE_FIELDS = ("total_steps", "checkpoint_every", "save_replay", "baselines", "out",
@@ -29,8 +29,8 @@ class TrainConfig:
 
     mission: the MissionConfig (n_drones, budgets, alpha, delta, bias, scheme, seed = the
       background's seed, ...).  total_steps: env steps (paper: 1e5).
-    c51: overrides of C51Config fields (defaults = Table I / TF-Agents, see c51.py); v_min
-      and v_max here replace the per-scheme support rule (`support_for`).
+    c51: overrides of C51Config fields (defaults = Table I / TF-Agents, see c51_config.py);
+      v_min and v_max here replace the per-scheme support rule (`support_for`).
     eval_every / eval_episodes / eval_seed: greedy evaluation on env seeds eval_seed ..
       eval_seed + eval_episodes - 1 every eval_every steps (paper: every 1000 steps).
     checkpoint_every: steps between checkpoints (one is also written at the end).

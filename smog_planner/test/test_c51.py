@@ -10,15 +10,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smog_planner.c51 import (
-    BatchedC51,
-    C51Config,
-    CheckpointError,
-    agent_init_seed,
-    categorical_projection,
-    linear_epsilon,
-    support_bounds,
-)
+from smog_planner.c51 import BatchedC51, CheckpointError, categorical_projection
+from smog_planner.c51_checkpoint import write_checkpoint
+from smog_planner.c51_config import C51Config, agent_init_seed, linear_epsilon, support_bounds
 from smog_planner.replay import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
@@ -686,16 +680,7 @@ def test_checkpoint_expectations_and_config_mismatch(tmp_path):
 
 def _resave(path, state):
     """Write a (deliberately inconsistent) state with a valid container."""
-    import hashlib
-    import io
-
-    from smog_planner import c51 as mod
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    payload = buf.getvalue()
-    with open(path, "wb") as f:
-        f.write(mod._HEADER.pack(mod._MAGIC, len(payload), hashlib.sha256(payload).digest()))
-        f.write(payload)
+    write_checkpoint(path, state)
 
 
 def test_checkpoint_errors_are_clear(tmp_path):

@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from smog_planner.c51 import BatchedC51, C51Config
+from smog_planner.c51 import BatchedC51
+from smog_planner.c51_config import C51Config
 from smog_planner.env import SmogParallelEnv
 from smog_planner.features import N_FEATURES, CellFeatures
 from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre

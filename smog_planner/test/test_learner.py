@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from smog_planner.c51 import BatchedC51, C51Config, CheckpointError
+from smog_planner.c51 import BatchedC51, CheckpointError
+from smog_planner.c51_config import C51Config
 from smog_planner.learner import Learner, agent_streams
 from smog_planner.replay import MultiAgentReplayBuffer
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from smog_planner.c51 import C51Config
+from smog_planner.c51_config import C51Config
 from smog_planner.checkpoint import CheckpointError
 from smog_planner.learner import Learner
 from smog_planner.online import OnlineLearner, generations, resume, team_net

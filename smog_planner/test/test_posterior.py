@@ -173,9 +173,12 @@ def test_the_rounding_bound_holds_and_exact_gains_remove_it(mission, seed, step)
     read = post._read >= 0
     assert read.any() and (~read).any()
     fast, bound, exact = post.gains(), post.gain_errors(), post.exact_gains(np.arange(env.grid.n))
-    rel = np.abs(exact / want - 1.0)   # the long double is good to ~1e-9 at read cells
-    assert rel[read].max() < 3e-9 and rel[~read].max() < 1e-12, (rel[read].max(),
-                                                                  rel[~read].max())
+    # With v0 = 0 a read cell's gain is all cancellation, ~1e-14 of an unread one's: there
+    # both the long double (~1e-9) and exact_gains' float BLAS (1e-9 to 2e-8, by the CPU's
+    # kernel) are good to a few 1e-8 only, still 1e-22 absolute and far inside the bound.
+    rel = np.abs(exact / want - 1.0)
+    assert rel[read].max() < 1e-7 and rel[~read].max() < 1e-12, (rel[read].max(),
+                                                                 rel[~read].max())
     assert (np.abs(fast - np.where(read, exact, want)) <= 0.5 * bound).all()
     assert m.v0 > 0 or (np.abs(fast - want) > 1e-9 * want).any()  # there is some to bound
 

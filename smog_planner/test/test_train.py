@@ -12,7 +12,8 @@ import torch
 
 from smog_assimilator.blue import BlueParams
 from smog_common.mission import MissionConfig, random_start_cells
-from smog_planner.c51 import BatchedC51, CheckpointError, support_bounds
+from smog_planner.c51 import BatchedC51, CheckpointError
+from smog_planner.c51_config import support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
 from smog_planner.replay import MultiAgentReplayBuffer
