@@ -59,5 +59,7 @@ bench-ros: setup
 bench-online: setup
 	@$(ENV) nice python smog_bringup/benchmarks/bench_online.py $(BENCH_FLAGS)
 
+# Field scale: missions over ROS and in-process, then BLUE per slot (n = 1e4, ~1e3 readings).
 bench-scale: setup
 	@$(ENV) nice python smog_bringup/benchmarks/bench_scale.py $(BENCH_FLAGS)
+	@$(ENV) nice python smog_assimilator/benchmarks/bench_blue.py --slot $(BENCH_FLAGS)

@@ -90,9 +90,12 @@ def outcome(case, mode):
     return got[(case.name, mode)]
 
 
-# The first case of a configuration plays them all: the full table takes half an hour.
+# The first case of a configuration plays them all (the full table takes half an hour), so
+# a configuration's cases share one xdist worker: on two, each would play them all.
 @pytest.mark.timeout(3 * 3600 if FULL else 900)
-@pytest.mark.parametrize('case,mode', PAIRS, ids=[f'{c.name}-{m}' for c, m in PAIRS])
+@pytest.mark.parametrize('case,mode', [
+    pytest.param(c, m, id=f'{c.name}-{m}', marks=pytest.mark.xdist_group(f'faults-{c.mission}'))
+    for c, m in PAIRS])
 def test_bad_input_is_refused_and_changes_nothing(case, mode):
     o = outcome(case, mode)
     assert o.passed, (f'{case.name} ({mode}) on {case.topic}: ' + '; '.join(o.reasons)

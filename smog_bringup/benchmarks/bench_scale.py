@@ -1,7 +1,10 @@
 """bench-scale: slots per second and peak memory of missions at field scale, over ROS 2 and
 in-process on the same episodes, measured in one run.
 
-    python smog_bringup/benchmarks/bench_scale.py [--episodes 2] [--quick]
+    python smog_bringup/benchmarks/bench_scale.py [--episodes 6] [--quick]
+
+(`make bench-scale` also prints bench_blue.py's per-slot table: BLUE at n = 1e4 cells with
+~1e3 readings, SequentialBlue against the re-solve.)
 
 Each row is the real mission (the launch file: a process per node up to 8 drones, the
 composed fleet of fleet_node.py above, and both at 8 drones, the reference), flown by the
@@ -120,7 +123,8 @@ def env_run(n, width, height, resolution, budget, seed, starts):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--episodes', type=int, default=2)
+    ap.add_argument('--episodes', type=int, default=6,
+                    help='episodes a row (a 32-drone episode is ~1 s over ROS: fewer are noise)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--quick', action='store_true',
                     help='CI size: one episode of 3, 16 drones and a 30 x 30 grid, short budgets')

@@ -25,8 +25,8 @@ The scheme is read from the recorded rewards; bias, alpha, delta, K, v0, the bud
 scenario are the assimilator's parameters as the launch file resolves them: its config file
 (assimilator.yaml), then the launch file's own values, which set alpha and delta (launch
 arguments the demo leaves at their defaults).
-The ROS graph is private: ROS_DOMAIN_ID is derived from the pid unless set, discovery is
-localhost only; episode 0 waits until the recorder has discovered the global state.
+The ROS graph is private: ROS_DOMAIN_ID, unless set, is one no other smog process here holds,
+discovery is localhost only; episode 0 waits until the recorder has discovered the global state.
 A node that fails to start (a FATAL line, see launcher/supervision.py) ends the mission at
 once, named with its reason; a mission that closes no slot (no new global state) for
 --stall-s s is stopped, said where it stalled.

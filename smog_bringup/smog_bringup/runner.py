@@ -36,6 +36,7 @@ from collections.abc import Callable, Mapping, MutableMapping
 from typing import Optional, TextIO
 
 from smog_common import topics
+from smog_common.domain import claim_domain
 
 from . import launch_main
 from .launcher.supervision import FAILED
@@ -52,12 +53,13 @@ STALL_S = 120.0
 def isolate_ros_graph(environ: MutableMapping[str, str] = os.environ) -> MutableMapping[str, str]:
     """Confine ROS 2 to this machine and a domain of its own, in ``environ`` (in place).
 
-    Keeps its ROS_DOMAIN_ID, or sets one derived from the pid (5-101, clear of the default 0);
-    automatic discovery on localhost only, no static peers. Called on os.environ before rclpy
-    starts, it puts this process's nodes and the mission's (which inherit it) on one graph.
+    Keeps its ROS_DOMAIN_ID, or sets one no other smog process here holds (domain.py: 1-101,
+    clear of the default 0); automatic discovery on localhost only, no static peers. Called on
+    os.environ before rclpy starts, it puts this process's nodes and the mission's (which
+    inherit it) on one graph.
     """
     if not environ.get('ROS_DOMAIN_ID'):
-        environ['ROS_DOMAIN_ID'] = str(5 + os.getpid() % 97)
+        environ['ROS_DOMAIN_ID'] = str(claim_domain())
     environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     environ.pop('ROS_STATIC_PEERS', None)
     return environ

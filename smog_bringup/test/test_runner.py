@@ -151,6 +151,6 @@ def test_a_runner_that_does_not_stop_on_sigint_is_killed(prefix, launch_file, go
 def test_isolate_ros_graph_keeps_a_domain_and_confines_discovery():
     env = isolate_ros_graph({'ROS_STATIC_PEERS': '10.0.0.1', 'ROS_DOMAIN_ID': '',
                              'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
-    assert 5 <= int(env['ROS_DOMAIN_ID']) <= 101
+    assert 1 <= int(env['ROS_DOMAIN_ID']) <= 101
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and 'ROS_STATIC_PEERS' not in env
     assert isolate_ros_graph({'ROS_DOMAIN_ID': '42'})['ROS_DOMAIN_ID'] == '42'
