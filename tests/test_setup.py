@@ -1,6 +1,7 @@
 """make setup's environment: the README's import line, and one-line reasons for bad set-ups."""
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,3 +52,21 @@ def test_failed_install_is_one_line_reason(tmp_path):
     assert len(lines) == 1, r.stderr
     assert lines[0].startswith('setup: pip could not install the pinned dependencies')
     assert 'smog-no-such-package-anywhere' in lines[0]
+
+
+def test_xdist_groups_keep_their_tests_on_one_worker(tmp_path):
+    """make test's --dist loadgroup: the SITL tests and each fault-table configuration rely on
+    it (pytest-xdist 3.8 under pytest 9.2 spread a group over the workers, silently)."""
+    (tmp_path / 'test_grouped.py').write_text(
+        'import os\nimport pytest\n\n\n'
+        "@pytest.mark.parametrize('i', [pytest.param(i, marks=pytest.mark.xdist_group('g'))\n"
+        '                               for i in range(6)])\n'
+        'def test_one(i):\n'
+        "    with open(os.path.join(os.path.dirname(__file__), 'workers'), 'a') as f:\n"
+        "        f.write(os.environ['PYTEST_XDIST_WORKER'] + '\\n')\n")
+    r = subprocess.run([sys.executable, '-m', 'pytest', '-n', '2', '--dist', 'loadgroup',
+                        '-p', 'no:cacheprovider', '-q', str(tmp_path)],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:]
+    workers = (tmp_path / 'workers').read_text().split()
+    assert len(workers) == 6 and len(set(workers)) == 1, workers

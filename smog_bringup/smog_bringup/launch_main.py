@@ -21,8 +21,6 @@ import shutil
 import sys
 import tempfile
 
-import yaml
-
 from smog_bringup import launcher, preflight
 from smog_bringup.geo_outputs import parse_origin
 from smog_bringup.launcher.actions import Arg
@@ -81,21 +79,12 @@ def map_origin(arguments: dict):
 
 def assimilator_parameters(arguments: dict) -> dict:
     """The assimilator's parameters as the mission launch file gives them with ``arguments``:
-    its params files in command-line order (later ones win, as in rcl), entries for
-    '/**' and for the node itself."""
+    its params files' entries for it, in command-line order (later ones win, as in rcl)."""
     description = launcher.LaunchDescription(launch_file([]))
     with tempfile.TemporaryDirectory() as params_dir:
         specs = description.resolve(arguments, params_dir=params_dir)
         spec = next(s for s in specs if s.node_name == '/assimilator')
-        params = {}
-        for flag, path in zip(spec.cmd, spec.cmd[1:]):
-            if flag != '--params-file':
-                continue
-            with open(path) as f:
-                for node, entry in (yaml.safe_load(f) or {}).items():
-                    if node == '/**' or '/' + node.lstrip('/') == spec.node_name:
-                        params.update(entry.get('ros__parameters', {}))
-    return params
+        return preflight.node_parameters(spec.cmd, spec.node_name)
 
 
 def with_keystore(description, arguments: list, folder: str, say=print) -> list:

@@ -124,6 +124,7 @@ def problems(specs: Iterable) -> list[str]:
     found: dict[str, list[str]] = {}
     made: dict = {}   # (mode, its arguments) -> why make_policy refused them, '' if it did not
     specs = list(specs)
+    started = drones_started(specs)
     for spec in specs:
         for cls, node_name in hosted(spec):
             try:
@@ -137,8 +138,8 @@ def problems(specs: Iterable) -> list[str]:
                     if made[key]:
                         raise ValueError(made[key])
                 if getattr(p, 'n_drones', None) is not None and \
-                        p.n_drones != drones_started(specs):
-                    raise ValueError(_fleet_mismatch(p.n_drones, drones_started(specs)))
+                        p.n_drones != started:
+                    raise ValueError(_fleet_mismatch(p.n_drones, started))
             except (ValueError, OSError) as e:
                 names = found.setdefault(str(e), [])
                 if spec.name not in names:
@@ -147,7 +148,7 @@ def problems(specs: Iterable) -> list[str]:
     need, have = memory_needed_mb(specs), memory_available_mb()
     if need > have:
         lines.append(f'the mission needs about {need:.0f} MB ({len(specs)} processes, '
-                     f'{drones_started(specs)} drones), more than the {have:.0f} MB this '
+                     f'{started} drones), more than the {have:.0f} MB this '
                      'machine has available: fly fewer drones, or compose them (fleet:=composed)')
     return lines
 
