@@ -54,10 +54,9 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point
-from mission_harness import WATCH, Mission, Observer, mission_topics
+from mission_harness import Mission, Observer, mission_topics
 from nacl.signing import SigningKey
 from rclpy.duration import Duration
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from smog_common import keystore, qos
 from smog_common.auth import Signer
@@ -93,9 +92,6 @@ MISSIONS = {
     # online training: the policies also subscribe /smog/rewards and /smog/episode_start
     'train': dict(mode='train', eval_every=0),
 }
-
-DIAG_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 
 ASSIMILATOR, DRONE0, POLICY0 = 'assimilator', 'drone drone_0', 'policy drone_0'
 # An insider's forgery is refused for its content, or, whatever its content, as a conflict
@@ -139,10 +135,11 @@ class Recorder(Observer):
     def __init__(self, n_drones: int, learners: bool = False):
         self.times = {}
         topics = mission_topics(n_drones) + [
-            ('/diagnostics', DiagnosticArray, DIAG_QOS),
-            ('/smog/background', PollutionMap, WATCH)]
+            ('/diagnostics', DiagnosticArray, qos.OBSERVER_VOLATILE),
+            ('/smog/background', PollutionMap, qos.OBSERVER)]
         if learners:
-            topics += [(f'/drone_{i}/learner', LearnerStatus, DIAG_QOS) for i in range(n_drones)]
+            topics += [(f'/drone_{i}/learner', LearnerStatus, qos.OBSERVER_VOLATILE)
+                       for i in range(n_drones)]
         super().__init__(n_drones, topics, name='faults_recorder')
 
     def _add(self, topic, msg):

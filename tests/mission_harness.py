@@ -10,16 +10,12 @@ from collections import defaultdict
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from smog_bringup.recorder import after_publishers
 from smog_bringup.runner import MissionRunner
+from smog_common.qos import OBSERVER
 from smog_common.topics import GLOBAL_STATE
 from smog_msgs.msg import EpisodeStart, GlobalState, Observation, RewardSplit, Waypoint
-
-# Deep reliable queues: the observer must see every message, however busy the machine.
-WATCH = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def mission_topics(n_drones: int) -> list:
@@ -28,7 +24,7 @@ def mission_topics(n_drones: int) -> list:
               ('/smog/episode_start', EpisodeStart)]
     for i in range(n_drones):
         topics += [(f'/drone_{i}/waypoint', Waypoint), (f'/drone_{i}/observation', Observation)]
-    return [(topic, kind, WATCH) for topic, kind in topics]
+    return [(topic, kind, OBSERVER) for topic, kind in topics]
 
 
 class Observer:

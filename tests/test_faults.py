@@ -2,8 +2,9 @@
 every subscribed topic (the table in faults.py), and faults (nodes killed, restarted, stopped,
 failing at start-up; loss, duplication and reordering through a relay).
 
-The quick subset of the table always runs; SMOG_FAULTS=full runs all of it (about 100 cases:
-minutes). SMOG_FAULTS_TABLE=1 writes the results table to out/faults/.
+The quick subset of the table always runs; SMOG_FAULTS=full runs all of it (232 rows, about
+half an hour: with -o faulthandler_timeout=0). SMOG_FAULTS_TABLE=1 writes the results table to
+out/faults/.
 """
 from __future__ import annotations
 
@@ -96,7 +97,11 @@ def outcome(case, mode):
 @pytest.mark.parametrize('case,mode', [
     pytest.param(c, m, id=f'{c.name}-{m}', marks=pytest.mark.xdist_group(f'faults-{c.mission}'))
     for c, m in PAIRS])
-def test_bad_input_is_refused_and_changes_nothing(case, mode):
+def test_bad_input_is_refused_and_changes_nothing(case, mode, pytestconfig):
+    hang_s = float(pytestconfig.getini('faulthandler_timeout') or 0)
+    if FULL and 0 < hang_s < 3 * 3600:   # one test plays the whole table: ~30 min
+        pytest.fail(f'the full table runs longer than faulthandler_timeout ({hang_s:g} s, '
+                    'pytest.ini), which would end the session: add -o faulthandler_timeout=0')
     o = outcome(case, mode)
     assert o.passed, (f'{case.name} ({mode}) on {case.topic}: ' + '; '.join(o.reasons)
                       + f' [counters of {case.expect[0]!r} moved: {o.deltas}]')

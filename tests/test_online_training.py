@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 import torch
-from mission_harness import WATCH, Mission, Observer
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from mission_harness import Mission, Observer
 
 from smog_bringup.runner import RunnerTimeout
 from smog_common.mission import MissionConfig
+from smog_common.qos import OBSERVER, OBSERVER_VOLATILE
 from smog_msgs.msg import EpisodeStart, GlobalState, LearnerStatus, Waypoint
 from smog_planner.online import generations, load_generation
 from smog_planner.train import Trainer
@@ -24,9 +24,9 @@ N, SEED, BUDGET, STEPS = 3, 3, 500.0, 160
 def _watch(n):
     topics = [('/smog/global_state', GlobalState), ('/smog/episode_start', EpisodeStart)]
     topics += [(f'/drone_{i}/waypoint', Waypoint) for i in range(n)]
-    watched = [(t, kind, WATCH) for t, kind in topics]
-    status = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)  # volatile
-    return watched + [(f'/drone_{i}/learner', LearnerStatus, status) for i in range(n)]
+    watched = [(t, kind, OBSERVER) for t, kind in topics]
+    return watched + [(f'/drone_{i}/learner', LearnerStatus, OBSERVER_VOLATILE)
+                      for i in range(n)]
 
 
 def _fly(run_dir, name, **over):

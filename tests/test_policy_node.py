@@ -10,8 +10,7 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from mission_harness import WATCH, Observer
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from mission_harness import Observer
 
 from smog_common import keystore, qos, topics
 from smog_common.convert import map_msg, map_values, points
@@ -27,8 +26,6 @@ POLICY = os.path.join(ROOT, 'ros2_ws', 'install', 'smog_planner', 'lib', 'smog_p
 GRID = Grid()
 IDS = ['drone_0', 'drone_1', 'drone_2']
 STAMP = GlobalState().header.stamp
-VOLATILE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 X_B = np.linspace(20.0, 120.0, GRID.n)
 
 
@@ -65,9 +62,9 @@ def _counters(observer):
 
 
 def test_forged_states_and_backgrounds_are_refused_and_the_genuine_state_answered(tmp_path):
-    observer = Observer(1, [('/drone_0/waypoint', Waypoint, WATCH),
-                            ('/diagnostics', DiagnosticArray, VOLATILE)], name='policy_probe',
-                        repeats=True)
+    observer = Observer(1, [('/drone_0/waypoint', Waypoint, qos.OBSERVER),
+                            ('/diagnostics', DiagnosticArray, qos.OBSERVER_VOLATILE)],
+                        name='policy_probe', repeats=True)
     node = observer.node
     keys = str(tmp_path / 'keystore')
     keystore.create(keys, 3)

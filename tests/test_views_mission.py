@@ -9,27 +9,25 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from mission_harness import WATCH, Mission, Observer
+from mission_harness import Mission, Observer
 from nav_msgs.msg import OccupancyGrid
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
 from smog_common.convert import map_grid, map_values
+from smog_common.qos import OBSERVER, OBSERVER_VOLATILE
 from smog_msgs.msg import PollutionMap
 
 N = 3
 GRIDS = ('analysis', 'variance', 'background')
-VOLATILE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 
 
 class Viewer(Observer):
     """What a viewer receives on the view topics (and the background map)."""
 
     def __init__(self):
-        topics = [(f'/smog/view/{g}_grid', OccupancyGrid, WATCH) for g in GRIDS]
-        topics += [('/smog/view/markers', MarkerArray, VOLATILE),
-                   ('/smog/background', PollutionMap, WATCH)]
+        topics = [(f'/smog/view/{g}_grid', OccupancyGrid, OBSERVER) for g in GRIDS]
+        topics += [('/smog/view/markers', MarkerArray, OBSERVER_VOLATILE),
+                   ('/smog/background', PollutionMap, OBSERVER)]
         super().__init__(N, topics, name='views_viewer')
 
 

@@ -22,6 +22,7 @@ from .credit import BIASES
 from .sequential import SequentialBlue
 
 SCHEMES = ('equal_split', 'difference', 'difference_bounded', 'gt_equal_split', 'gt_difference')
+_M = MissionConfig()   # the mission's defaults
 
 
 @dataclass(frozen=True)
@@ -37,11 +38,11 @@ class AssimilationConfig:
     difference-rewards factor (None = 1/N).
     """
 
-    alpha: float = 0.3
-    delta: float = 0.014
-    v0: float = 0.0
-    bias: str = 'over'
-    scheme: str = 'difference'
+    alpha: float = _M.alpha
+    delta: float = _M.delta
+    v0: float = _M.v0
+    bias: str = _M.bias
+    scheme: str = _M.scheme
     gamma: float | None = None
 
     def __post_init__(self):

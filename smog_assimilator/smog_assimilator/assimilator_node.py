@@ -43,7 +43,7 @@ from .coordinator import (
     status_position_refusal,
 )
 from .curve import EvalScalars, write_curve
-from .journal import Journal, JournalError
+from .journal import Journal
 from .params import AssimilatorParams
 from .schedule import Schedule
 
@@ -159,34 +159,21 @@ class AssimilatorNode(Node):
             pub.publish(msg)
 
     def recover(self):
-        """Rebuild the state from the journal through the live path, publishing nothing; then
-        say where the mission stands (the latched start, the last state) and go on. Drones and
-        policies are keyed and re-send, so what the assimilator missed while down comes again."""
+        """Rebuild the state from the journal through the live path (Coordinator.replay),
+        publishing nothing; then say where the mission stands (the latched start, the last
+        state) and go on. Drones and policies are keyed and re-send, so what the assimilator
+        missed while down comes again."""
         rec, log = self.journal.recovered, self.get_logger()
         if rec.corrupt_bytes:
             log.error(f'journal {self.journal.path}: {rec.reason}; {rec.corrupt_bytes} bytes '
                       f'after record {len(rec.records)} set aside in {self.journal.path}'
                       '.corrupt: going on from the last good record')
         self.replaying = self.started = True
-        now = self._now()
-        for r in rec.records:
-            kind = r['k']
-            if kind == 'begin':
-                self.begin()
-                if [self.core.episode, self.core.cells.tolist(), self.evaluating] != \
-                        [r['episode'], r['start'], r['evaluation']]:
-                    raise JournalError(f'journal {self.journal.path} is not this mission\'s: '
-                                       f'its episode {r["episode"]} starts at {r["start"]}, '
-                                       f'this one {self.core.episode} at '
-                                       f'{self.core.cells.tolist()}')
-            elif kind == 'obs':
-                self.core.offer(ObservationIn(*r['o']), now)
-            elif kind == 'skip':
-                self.core.skip(r['drones'])
-            elif kind == 'lost':
-                self.core.mark_lost(r['drones'])
-            elif kind == 'close':
-                self.close_slot()
+
+        def begin():  # the journal's record of a start names its kind too
+            self.begin()
+            return self.evaluating
+        self.core.replay(self.journal, self._now(), begin, self.close_slot)
         self.replaying = False
         log.warn(f'recovered from journal {self.journal.path}: {len(rec.records)} records, '
                  f'episode {self.core.episode} step {self.core.step}; going on')

@@ -4,13 +4,15 @@ Keeps the episode/step clock, takes observations keyed by (episode, step, drone)
 repeat is a duplicate, stale/future/unknown/invalid/implausible ones are refused with a reason
 and counted, and a refused reading never takes the place of the genuine one --, skips a drone
 that misses the slot deadline (lost after `max_missed` misses in a row), marks silent drones
-lost, and closes each slot through Assimilation (BLUE, reward, split). The assimilator node
-adds only parameters, messages and timers.
+lost, and closes each slot through Assimilation (BLUE, reward, split); a restarted
+assimilator replays its journal (journal.py) through it. The assimilator node adds only
+parameters, messages and timers.
 """
 from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +22,10 @@ from smog_common.grid import Grid
 from smog_common.mission import random_start_cells
 
 from .assimilation import Assimilation, SlotResult
+from .journal import Journal, JournalError
+from .params import AssimilatorParams
+
+_P = AssimilatorParams()   # the node's parameter defaults are the coordinator's
 
 # A reading above 100 % by volume is not a concentration (and would overflow the maps).
 MAX_PPM = 1e6
@@ -92,8 +98,8 @@ class Coordinator:
     """
 
     def __init__(self, grid: Grid, assimilation: Assimilation, drone_ids, budgets,
-                 start_cells=None, seed: int = 0, silence_s: float = 10.0,
-                 slot_timeout_s: float = 120.0, max_missed: int = 3,
+                 start_cells=None, seed: int = 0, silence_s: float = _P.silence_s,
+                 slot_timeout_s: float = _P.slot_timeout_s, max_missed: int = _P.max_missed,
                  plausibility: Plausibility = Plausibility()):
         self.grid = grid
         self.assimilation = assimilation
@@ -306,6 +312,32 @@ class Coordinator:
         self._heard = np.maximum(self._heard, now)  # a new slot: flight time starts now
         self._opened = now
         return outcome
+
+    # ------------------------------------------------------------------- journal
+    def replay(self, journal: Journal, now: float, begin: Callable[[], bool],
+               close: Callable[[], None]) -> None:
+        """Rebuild the state the journal's records (journal.py) left, through the live path:
+        begin() starts the next episode as the node does (begin_episode with the rest) and
+        returns whether it is an evaluation, close() closes the slot as the node does
+        (close_slot with the rest); observations are offered at `now`. JournalError where
+        an episode of the journal began otherwise than this mission's."""
+        for r in journal.recovered.records:
+            kind = r['k']
+            if kind == 'begin':
+                evaluation = begin()
+                if [self.episode, self.cells.tolist(), evaluation] != \
+                        [r['episode'], r['start'], r['evaluation']]:
+                    raise JournalError(f'journal {journal.path} is not this mission\'s: its '
+                                       f'episode {r["episode"]} starts at {r["start"]}, this '
+                                       f'one {self.episode} at {self.cells.tolist()}')
+            elif kind == 'obs':
+                self.offer(ObservationIn(*r['o']), now)
+            elif kind == 'skip':
+                self.skip(r['drones'])
+            elif kind == 'lost':
+                self.mark_lost(r['drones'])
+            elif kind == 'close':
+                close()
 
 
 def _same(a: ObservationIn | None, b: ObservationIn) -> bool:

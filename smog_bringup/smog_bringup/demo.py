@@ -47,11 +47,13 @@ import threading
 import time
 
 from smog_common import keystore, topics
-from smog_common.mission import grid_size
+from smog_common.mission import MissionConfig, grid_size
 from smog_planner.policies import POLICY_NAMES
 
 from . import launch_main, launcher, replay, report
 from .runner import STALL_S, MissionRunner, Progress, RunnerTimeout, isolate_ros_graph
+
+_M = MissionConfig()   # the mission's defaults, the launch file's too (tests/test_params.py)
 
 PREFIX = 'smog demo:'
 
@@ -71,11 +73,12 @@ def parse_args(argv=None):
                    'the default mission; greedy is the '
                    'learned C51 policy and needs --checkpoint)')
     p.add_argument('--episodes', type=int, default=1, help='episodes to fly (default 1)')
-    p.add_argument('--seed', type=int, default=0, help='mission seed (default 0)')
+    p.add_argument('--seed', type=int, default=_M.seed, help=f'mission seed (default {_M.seed})')
     p.add_argument('--out', default=os.path.join('out', 'demo'),
                    help='output folder (default out/demo)')
-    p.add_argument('--drones', type=int, default=3, help='fleet size (default 3); over 8 the '
-                   'drones and policies run composed, in one process (sim only)')
+    p.add_argument('--drones', type=int, default=_M.n_drones, help=f'fleet size (default '
+                   f'{_M.n_drones}); over 8 the drones and policies run composed, in one '
+                   'process (sim only)')
     p.add_argument('--checkpoint', default='', help='C51 checkpoint for --mode greedy')
     p.add_argument('--time-scale', type=float, default=0.0,
                    help='simulated seconds per wall-clock second; 0 = as fast as possible '
@@ -94,12 +97,12 @@ def parse_args(argv=None):
     p.add_argument('--sitl-instance-base', type=int, default=0,
                    help='--vehicle sitl: drone i is SITL instance base + i (default 0)')
     p.add_argument('--budget', type=float, default=None,
-                   help='flight budget per drone, m (default: the launch file\'s, 2000)')
+                   help=f'flight budget per drone, m (default: the launch file\'s, {_M.budgets:g})')
     p.add_argument('--grid', type=grid_size, default=None, metavar='WIDTHxHEIGHT',
-                   help='the mission\'s grid in cells (default: the launch file\'s, 10x10); '
-                   'the scenario is made on it')
+                   help=f'the mission\'s grid in cells (default: the launch file\'s, '
+                   f'{_M.grid_width}x{_M.grid_height}); the scenario is made on it')
     p.add_argument('--resolution', type=float, default=None, metavar='M',
-                   help='m between cell centres (default: the launch file\'s, 50)')
+                   help=f'm between cell centres (default: the launch file\'s, {_M.resolution:g})')
     p.add_argument('--quiet', action='store_true', help="don't stream the nodes' output")
     p.add_argument('--keystore', default='', help='the mission keystore (default: a fresh one '
                    'in OUT/keystore, made for the run; python -m smog_common.keystore)')

@@ -234,15 +234,14 @@ def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
     if observe:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+        from smog_common.qos import OBSERVER
         node = rclpy.create_node(f'{what.replace("-", "_")}_observer_{next(_observers)}')
         for msg_type, topic, callback in observe:
             if topic == topics.GLOBAL_STATE:
                 progress = progress or Progress()
                 callback = _noting(progress, callback)
-            node.create_subscription(msg_type, topic, callback, qos)
+            node.create_subscription(msg_type, topic, callback, OBSERVER)
         ex = SingleThreadedExecutor()
         ex.add_node(node)
         threading.Thread(target=ex.spin, daemon=True).start()

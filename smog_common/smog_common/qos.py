@@ -15,21 +15,25 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                    reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
-EVENTS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
-                    reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+
+
+LATEST = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS = _reliable(50, DurabilityPolicy.TRANSIENT_LOCAL)
 # A subscription to a latched topic: the publisher keeps only the newest, but the reader keeps
 # a backlog, so that a flood of messages it will refuse (a forger's) cannot push the genuine
 # one out of its queue before it is read. (Depth is not part of QoS matching.)
-LATEST_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                    reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.VOLATILE)
+LATEST_IN = _reliable(50, DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS = _reliable(10, DurabilityPolicy.VOLATILE)
+# An observer (the benchmarks' runner, a test's watcher) must see every message of a
+# mission, however busy the machine: reliable, with a deep backlog. OBSERVER also gets what
+# latched topics sent before it joined; OBSERVER_VOLATILE is for the volatile ones (statuses,
+# /diagnostics, the views' markers), whose publishers a transient_local reader cannot match.
+OBSERVER = _reliable(1000, DurabilityPolicy.TRANSIENT_LOCAL)
+OBSERVER_VOLATILE = _reliable(1000, DurabilityPolicy.VOLATILE)
 
 
 def subscribe(node, msg_type, topic: str, callback, profile: QoSProfile, **kwargs):

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.linalg import cholesky
 
 from smog_common.grid import Grid
-from smog_common.mission import BIAS_MODES, DEFAULT_DELTA
+from smog_common.mission import BIAS_MODES, DEFAULT_DELTA, MissionConfig
 
 __all__ = [
     'BackgroundParams', 'BIAS_MODES', 'DEFAULT_DELTA', 'DENSE_MAX_N', 'PAPER_INITIAL_MAE',
@@ -47,6 +47,7 @@ __all__ = [
 DENSE_MAX_N = 4000
 # Paper Table II, row "Initial mean simulation error" (ppm), keyed by alpha.
 PAPER_INITIAL_MAE = {0.1: 1.111, 0.3: 2.154, 0.5: 5.077, 0.7: 8.072}
+_M = MissionConfig()   # the mission's defaults
 
 
 @dataclass(frozen=True)
@@ -64,10 +65,10 @@ class BackgroundParams:
        where zero-concentration cells are simulated exactly.
     """
 
-    alpha: float = 0.3
-    delta: float = DEFAULT_DELTA
-    bias: str = 'over'
-    K: int = 1
+    alpha: float = _M.alpha
+    delta: float = _M.delta
+    bias: str = _M.bias
+    K: int = _M.K
     floor: float = 0.0
 
     def __post_init__(self):

@@ -31,11 +31,12 @@ def _parser():
                                    'FFT07 trial-28 surrogate')
     p.add_argument('--seeds', type=int, default=20, help='seeds 0..N-1 averaged (default 20)')
     p.add_argument('--delta', type=float, default=DEFAULT_DELTA, help='correlation decay 1/m')
-    p.add_argument('--bias', choices=BIAS_MODES, default='over')
+    p.add_argument('--bias', choices=BIAS_MODES, default=BackgroundParams().bias)
     p.add_argument('--K', type=int, default=BackgroundParams().K, help='simulations averaged')
     p.add_argument('--floor', type=float, default=0.0, help='minimum error std (ppm)')
     p.add_argument('--plot', metavar='OUT.png', help='save truth and x_b pictures')
-    p.add_argument('--plot-alpha', type=float, default=0.3, help='alpha of the plotted x_b')
+    p.add_argument('--plot-alpha', type=float, default=BackgroundParams().alpha,
+                   help='alpha of the plotted x_b')
     p.add_argument('--plot-seed', type=int, default=0)
     return p
 
@@ -116,8 +117,7 @@ def main(argv=None) -> int:
         return 2
     try:
         scenario = load_field(args.field) if args.field else fft07_surrogate()
-        params = BackgroundParams(alpha=0.3, delta=args.delta, bias=args.bias, K=args.K,
-                                  floor=args.floor)
+        params = BackgroundParams(delta=args.delta, bias=args.bias, K=args.K, floor=args.floor)
     except (OSError, ValueError) as e:
         print(f'error: {e}', file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ from smog_planner.train_config import preset
 from smog_planner.train_files import read_metrics
 
 N = 3
-BUDGET = {'quick': 500.0, 'cells': 2000.0}   # m per drone: each preset's mission
+BUDGET = {name: float(preset(name).mission.budgets) for name in ('quick', 'cells')}  # m/drone
 SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'checkpoints', 'da-iql-cells-3x2000.pt')
 
 

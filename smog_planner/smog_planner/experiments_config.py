@@ -66,8 +66,6 @@ LEARNED = {
 PAPER_METHODS = ('DA-IQL-Diff', 'DA-IQL-Equal', 'GT-IQL-Diff', 'GT-IQL-Equal')
 ABLATIONS = ('DA-IQL-Cells', 'Cells-literal-diff', 'Cells-no-norm', 'Cells-untrained',
              'PaperNet-tuned')
-# paper Table II, "Initial mean simulation error" (ppm) by alpha
-PAPER_INITIAL_ERROR = {0.1: 1.111, 0.3: 2.154, 0.5: 5.077, 0.7: 8.072}
 
 
 @dataclass(frozen=True)
@@ -75,16 +73,16 @@ class Setting:
     """One mission of a benchmark: fleet, budget, background error, sensor, plumes."""
 
     name: str
-    n_drones: int = 3
-    budget: float = 2000.0
-    alpha: float = 0.3
-    noise: float = 0.0          # sensor noise std (ppm); BLUE's v0 = noise^2
+    n_drones: int = _M.n_drones
+    budget: float = float(_M.budgets)
+    alpha: float = _M.alpha
+    noise: float = _M.sensor_noise      # sensor noise std (ppm); BLUE's v0 = noise^2
     plumes: str = 'fft07'       # 'fft07' | 'family'
     grid_width: int = _M.grid_width     # the mission's grid (--grid, --resolution)
     grid_height: int = _M.grid_height
     resolution: float = _M.resolution
 
-    def mission(self, scheme: str = 'difference') -> MissionConfig:
+    def mission(self, scheme: str = _M.scheme) -> MissionConfig:
         return MissionConfig(n_drones=self.n_drones, budgets=self.budget, alpha=self.alpha,
                              sensor_noise=self.noise, v0=self.noise ** 2, scheme=scheme,
                              grid_width=self.grid_width, grid_height=self.grid_height,

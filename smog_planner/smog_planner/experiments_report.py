@@ -10,11 +10,11 @@ from typing import Any
 import numpy as np
 
 from smog_common.atomic import write_atomic
+from smog_drone_sim.background import PAPER_INITIAL_MAE
 
 from . import sweep
 from .experiments_config import (
     COMMANDS,
-    PAPER_INITIAL_ERROR,
     REFERENCE,
     Preset,
     Setting,
@@ -150,7 +150,7 @@ def write_report(command: str, preset: Preset, out: str, records: dict[str, dict
                     if (c.name, pset, methods[0]) in by else '' for c in cols) + ' |')
                 if command == 'table':
                     md.append('| initial error, paper Table II | ' + ' | '.join(
-                        f'{PAPER_INITIAL_ERROR.get(c.alpha, float("nan")):.3f}'
+                        f'{PAPER_INITIAL_MAE.get(c.alpha, float("nan")):.3f}'
                         for c in cols) + ' |')
             for m in methods:
                 md.append(f'| {m} | ' + ' | '.join(

@@ -1,6 +1,6 @@
 """Online training of one drone's C51 learner from the slot protocol (paper III.C over ROS 2),
-without ROS: the policy node hands it each global state (with the drone's entry of the
-reward split) and flies the action it returns.
+without ROS: the policy node's turns (turns.py) hand it each global state (with the drone's
+entry of the reward split) and fly the action it returns.
 
 It is the offline trainer's computation for one row (train.py, "Landed drones"): the learner
 is `Learner.create(..., agents=[i])`, whose initial weights, exploration and replay sampling
@@ -152,55 +152,6 @@ class OnlineLearner:
             shutil.rmtree(old, ignore_errors=True)
         self.log(f'checkpoint {gen} written')
         return gen
-
-
-class SlotPairing:
-    """What online training needs of the protocol's separate topics, put in order: a state
-    (e, t) is ready once its episode's start has said whether it is an evaluation and, in a
-    training episode with t > 0, the drone's reward for slot t is in. Ready states come out
-    in (episode, step) order, each with its reward (None where none is needed)."""
-
-    def __init__(self):
-        self.pending: dict[tuple[int, int], object] = {}
-        self.rewards: dict[tuple[int, int], float] = {}
-        self.evaluation: dict[int, bool] = {}
-        self.dropped: list[tuple[int, int]] = []  # states whose reward can no longer come
-
-    def start(self, episode: int, evaluation: bool) -> None:
-        self.evaluation[episode] = bool(evaluation)
-
-    def reward(self, episode: int, step: int, r: float) -> None:
-        self.rewards[(episode, step)] = float(r)
-
-    def state(self, episode: int, step: int, item) -> None:
-        self.pending[(episode, step)] = item
-
-    def later_than(self, key: tuple[int, int]) -> bool:
-        """Whether a state after `key` is in."""
-        return any(k > key for k in self.pending)
-
-    def ready(self):
-        """Yield (episode, step, evaluation, reward, item) for every state now ready."""
-        while self.pending:
-            key = min(self.pending)
-            e, t = key
-            training = not self.evaluation.get(e, True)
-            if t > 0 and training and key not in self.rewards:
-                # The assimilator publishes a slot's reward before its state, so a state of a
-                # later episode means this reward is lost: learning cannot wait for it.
-                if any(k[0] > e for k in self.pending):
-                    self.pending.pop(key)
-                    self.dropped.append(key)
-                    continue
-                return
-            if e not in self.evaluation:
-                return
-            item = self.pending.pop(key)
-            for old in [k for k in self.rewards if k[0] < e]:
-                del self.rewards[old]
-            for old in [k for k in self.evaluation if k < e]:
-                del self.evaluation[old]
-            yield e, t, self.evaluation[e], self.rewards.pop(key, None), item
 
 
 def generations(folder: str) -> list[str]:

@@ -1,4 +1,5 @@
-"""policy: one drone's planner on the slot protocol (thin node over policies.py).
+"""policy: one drone's planner on the slot protocol (thin node over policies.py; mode train:
+turns.py and learner_factory.py).
 
 Subscribes /smog/global_state (and /smog/background for the greedy_variance policies);
 answers each state (episode e, step t) in which its drone is active with <ns>/waypoint
@@ -15,17 +16,12 @@ in turn, as in the offline trainer (features.act_in_turn): drone j answers a sta
 waypoints of the active drones before it in the fleet have come (/drone_k/waypoint), and
 chooses from the features given their picks.
 """
-import dataclasses
-import json
 import math
-import os
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from smog_assimilator.blue import BlueParams
 from smog_common import qos, topics
 from smog_common.convert import drone_id_from_namespace, map_grid, map_values
 from smog_common.diagnostics import Refusals, diagnostics_msg
@@ -43,11 +39,10 @@ from smog_msgs.msg import (
     Waypoint,
 )
 
-from .features import N_FEATURES, CellFeatures
-from .observation import obs_dim
 from .params import PolicyParams
 from .policies import make_policy
-from .team_view import view_from_state, view_observations
+from .team_view import view_from_state
+from .turns import TurnTaking
 
 REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible', 'oversize')
 
@@ -66,12 +61,7 @@ class PolicyNode(Node):
         self.policy = None if self.training else policies(self.mode, **p.policy_kwargs())
         if self.policy is not None:   # a checkpoint for another grid is refused at start
             p.fit(self.policy)
-        self.online = None
-        self.pairing = None
-        self.turn = None       # a ready state waiting for the picks of the drones before it
-        self.features = None   # a cell-feature learner's CellFeatures
-        self.picks = {}        # (episode, step, drone) -> the action of its waypoint
-        self.scales = (None, 1.0)  # (x_b, its reward scale) of a learner with reward_norm
+        self.turns = None
         self.gate = StateGate(self.drone_id, p.max_cells)
         # The newest accepted state and its observed cells, while the background that
         # greedy_variance needs has not come.
@@ -94,10 +84,9 @@ class PolicyNode(Node):
             # to load: now, while the fleet gathers, not in the first slot.
             import torch
             import torch.utils.tensorboard  # noqa: F401
-
-            from .online import SlotPairing
             torch.optim.Adam([torch.zeros(1, requires_grad=True)])
-            self.pairing = SlotPairing()
+            self.turns = TurnTaking(self.drone_id, self.make_learner, self.fly,
+                                    self.publish_status, self.get_logger().warn)
             qos.subscribe(self, RewardSplit, *self.security.guard(
                 topics.REWARDS, 'reward split', self.on_rewards), qos.EVENTS)
             qos.subscribe(self, EpisodeStart, *self.security.guard(
@@ -162,7 +151,7 @@ class PolicyNode(Node):
         observed = self.gate.admit(s)
         self.resend.drop()
         if self.training:
-            self.pairing.state(s.episode, s.step, (s, observed))
+            self.turns.pairing.state(s.episode, s.step, (s, observed))
             return self.advance()
         if self.policy.needs_background and self.x_b is None:
             self.waiting = (s, observed)
@@ -211,155 +200,42 @@ class PolicyNode(Node):
         if not math.isfinite(r):
             return self.refusals.refuse('invalid', 'reward split', f'episode {m.episode} '
                                         f'step {m.step}: reward {r!r}')
-        self.pairing.reward(m.episode, m.step, r)
+        self.turns.pairing.reward(m.episode, m.step, r)
         self.advance()
 
     def on_start(self, m: EpisodeStart):
-        self.pairing.start(m.episode, m.evaluation)
+        self.turns.pairing.start(m.episode, m.evaluation)
         self.advance()
 
     def advance(self):
-        if self.online is None and self.x_b is None:
-            return  # the learner's support needs the background
-        if self.turn is not None and not self.take_turn():
-            return
-        for item in self.pairing.ready():
-            self.turn = item
-            if not self.take_turn():
-                return
-        while self.pairing.dropped:
-            e, t = self.pairing.dropped.pop()
+        for e, t in self.turns.advance(self.x_b):
             self.refusals.refuse('unlearnable', 'global state',
                                  f'episode {e} step {t}: its reward split never came')
-
-    def take_turn(self) -> bool:
-        """Answer the ready state held in self.turn; False while it waits for picks."""
-        e, t, evaluation, reward, (s, observed) = self.turn
-        view, i = self.view(s, observed), s.drone_ids.index(self.drone_id)
-        if self.online is None:
-            self.online = self.make_learner(view, s.grid, i, s.drone_ids)
-        act_obs = None
-        if self.features is None:
-            obs = view_observations(view)[i]
-        else:
-            obs = self.features(view)[i]
-            if view.active[i] and not s.done:
-                picks = self.picks_before(s, i)
-                if picks is None:
-                    return False
-                act_obs = self.features(view, picks)[i] if len(picks) else obs
-        if reward is not None:
-            reward /= self.reward_scale()
-        a = self.online.slot(e, t, evaluation, obs, view.action_mask[i], bool(view.active[i]),
-                             reward, s.done, act_obs)
-        self.turn = None
-        self.picks = {k: v for k, v in self.picks.items() if k[:2] > (e, t + 1)}
-        if a is not None:
-            self.fly(s, a)
-        if t == 0 and evaluation:
-            self.online.save()  # what an evaluation block evaluates is kept
-        self.publish_status(e, t)
-        return True
-
-    def picks_before(self, s: StateIn, i: int):
-        """The actions of drones 0..i-1 for slot t + 1 (land for those not active), or None
-        while one has not come. Once a later state is in, the slot has gone on without a
-        missing one (skipped at its deadline): it counts as landing, as the drone did."""
-        land, key = s.grid.n, (s.episode, s.step + 1)
-        picks = [land if not s.active[k] else self.picks.get((*key, s.drone_ids[k]))
-                 for k in range(i)]
-        missing = [s.drone_ids[k] for k, a in enumerate(picks) if a is None]
-        if not missing:
-            return np.array(picks, np.int64)
-        if not self.pairing.later_than((s.episode, s.step)):
-            return None
-        self.get_logger().warn(f'episode {s.episode} step {s.step}: no waypoint from '
-                               f'{missing} before a newer state: chose as if they landed')
-        return np.array([land if a is None else a for a in picks], np.int64)
 
     def on_pick(self, m: Waypoint, drone: str):
         if m.drone_id != drone:
             return self.refusals.refuse('invalid', 'teammate waypoint',
                                         f'{m.drone_id!r} on /{drone}/{topics.WAYPOINT}')
-        # The first copy of a key counts (a re-send is the same message).
-        self.picks.setdefault((m.episode, m.step, drone),
-                              self.gate.grid.n if m.land else int(m.cell))
+        self.turns.pick(m.episode, m.step, drone, self.gate.grid.n if m.land else int(m.cell))
         self.advance()
 
-    def reward_scale(self) -> float:
-        """What the learner's rewards are divided by: with the preset's reward_norm, the
-        mean prior standard deviation of the current x_b, as the offline trainer's."""
-        if not self.cfg.reward_norm:
-            return 1.0
-        if self.scales[0] is not self.x_b:
-            m = self.cfg.mission
-            self.scales = (self.x_b, float(BlueParams(alpha=m.alpha, delta=m.delta)
-                                           .sigma(self.x_b).mean()))
-        return self.scales[1]
-
-    def make_learner(self, view, grid, i: int, drone_ids):
-        import torch
-
+    def make_learner(self, grid, n_drones: int, i: int, drone_ids):
         from .checkpoint import CheckpointError
-        from .learner import Learner
-        from .online import OnlineLearner, resume
-        from .train_config import c51_config, preset
-        p, log = self.params, self.get_logger()
-        torch.set_num_threads(p.threads)
-        n = view.n_drones
-        self.cfg = cfg = preset(p.preset, mission=p.mission(n), seed=p.seed)
-        c51, rule = c51_config(cfg, self.x_b, grid.resolution)
-        folder = os.path.join(p.run_dir, self.drone_id) if p.run_dir else None
-        d, a = obs_dim(grid.n, n), grid.n + 1
-        if c51.cell_features:
-            m = cfg.mission
-            self.features, d = CellFeatures(m.alpha, m.delta, m.v0), a * N_FEATURES
+        from .learner_factory import LearnerPlan
+        plan, log = LearnerPlan.of(self.params, self.x_b, grid, n_drones), self.get_logger()
+        if plan.features is not None:  # it chooses in turn, after the drones before it
             for k in drone_ids[:i]:
                 qos.subscribe(self, Waypoint, *self.security.guard(
                     f'/{k}/{topics.WAYPOINT}', 'teammate waypoint',
                     lambda msg, k=k: self.on_pick(msg, k)), qos.EVENTS)
         try:  # a checkpoint for another mission is no state's fault: the node cannot train
-            found = resume(folder, dict(obs_dim=d, n_actions=a, agents=[i]), log.warn,
-                           set_aside=True) if folder else None
-            if found is None and p.init_checkpoint:
-                learner = Learner.from_checkpoint(p.init_checkpoint, p.seed, [i], d, a,
-                                                  p.device)
+            return plan.build(self.drone_id, i, log.info, log.warn)
         except CheckpointError as e:
             log.fatal(f'{self.drone_id}: cannot train: {e}')
             raise SystemExit(1) from None
-        if found is not None:
-            learner, _, gen = found
-            log.info(f'{self.drone_id}: resuming online training from {gen} '
-                     f'(step {learner.steps})')
-        elif p.init_checkpoint:
-            log.info(f'{self.drone_id}: online training from {p.init_checkpoint} (row {i}, '
-                     f'step {learner.steps})')
-        else:
-            learner = Learner.create(d, a, c51, p.seed, [i], device=p.device)
-            log.info(f'{self.drone_id}: online training from scratch, preset {p.preset}, '
-                     f'support [{c51.v_min:.4g}, {c51.v_max:.4g}] ({rule})')
-        # What flying it needs to know (a cell-feature learner's features: features_for).
-        learner.net.metadata = {'trainer': 'policy mode train',
-                                'mission': dataclasses.asdict(cfg.mission)}
-        scalars = None
-        if folder:
-            os.makedirs(folder, exist_ok=True)
-            with open(os.path.join(folder, 'params.json'), 'w') as f:
-                json.dump(dataclasses.asdict(p), f, indent=1)
-            from torch.utils.tensorboard import SummaryWriter
-            self.writer = SummaryWriter(os.path.join(p.run_dir, 'tb', self.drone_id),
-                                        flush_secs=10)
-            scalars = self.writer.add_scalar
-        else:
-            log.warn(f'{self.drone_id}: no run_dir: online training keeps no checkpoint')
-        online = OnlineLearner(learner, grid.n, folder, p.checkpoint_every,
-                               log=log.info, scalars=scalars)
-        if found is not None:
-            online.checkpoint, online.last_return = found[2], found[1]['last_return']
-        return online
 
     def publish_status(self, e: int, t: int):
-        o = self.online
+        o = self.turns.learner.online
         m = LearnerStatus(drone_id=self.drone_id, episode=e, step=t,
                           env_step=o.learner.steps, train_step=o.learner.net.train_step,
                           epsilon=float(o.epsilon), loss=o.last_loss,
@@ -369,10 +245,8 @@ class PolicyNode(Node):
 
     def close(self):
         """Teardown of its own, before the process ends (smog_common/spin.py)."""
-        if self.online is not None:
-            self.online.save()
-            if getattr(self, 'writer', None) is not None:
-                self.writer.close()
+        if self.turns is not None and self.turns.learner is not None:
+            self.turns.learner.close()
 
     def publish_diagnostics(self):
         self.diag_pub.publish(diagnostics_msg(f'policy {self.drone_id}',

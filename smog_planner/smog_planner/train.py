@@ -98,7 +98,6 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from smog_assimilator.blue import BlueParams
 from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
 from smog_drone_sim.scenario import mission_background, scenario_from
 
@@ -112,7 +111,7 @@ from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import Lawnmower, LearnedPolicy, RandomNavigation, run_episode
 from .team_view import view_from_env
-from .train_config import PRESETS, TrainConfig, c51_config, preset, support_for
+from .train_config import PRESETS, TrainConfig, c51_config, mean_sigma_b, preset, support_for
 from .train_files import METRIC_COLUMNS, RunFiles, read_metrics, truncate_metrics
 from .train_plots import plot_curves
 from .train_state import (
@@ -176,8 +175,7 @@ class TeamRows:
         self.env.episode = episode - 1
         obs, _ = self.env.reset(options={"start_cells": start_cells})
         if self.reward_norm:
-            m = self.env.config
-            self.scale = float(BlueParams(alpha=m.alpha, delta=m.delta).sigma(self.env.x_b).mean())
+            self.scale = mean_sigma_b(self.env.config, self.env.x_b)
         self._take(obs)
 
     def live(self) -> np.ndarray:

@@ -189,6 +189,14 @@ def preset(name: str, **changes) -> TrainConfig:
 
 
 # ============================================================================ support
+def mean_sigma_b(mission: MissionConfig, x_b) -> float:
+    """mean(sigma_b), the mean prior error std BLUE assumes of x_b: the DA rewards' scale.
+    The one rule for their C51 support and for reward_norm's division, of the offline trainer
+    and of the policy node's learner alike."""
+    blue = BlueParams(alpha=mission.alpha, delta=mission.delta)
+    return float(blue.sigma(np.asarray(x_b)).mean())
+
+
 def support_for(mission: MissionConfig, x_b, resolution: float, gamma: float
                 ) -> tuple[float, float, str]:
     """(v_min, v_max, rule) of the C51 atoms for this mission's reward scheme (module doc)."""
@@ -196,7 +204,7 @@ def support_for(mission: MissionConfig, x_b, resolution: float, gamma: float
         horizon = int(math.floor(float(np.max(mission.budget_array())) / resolution)) + 1
         lo, hi = support_bounds(0.0, 1.0, gamma, horizon=horizon, margin=0.05)
         return lo, hi, f"GT: support_bounds(0, 1, gamma={gamma}, horizon={horizon}, margin=0.05)"
-    s = float(BlueParams(alpha=mission.alpha, delta=mission.delta).sigma(np.asarray(x_b)).mean())
+    s = mean_sigma_b(mission, x_b)
     lo = -2.0 * s if mission.bias == "none" else -s
     return lo, 2.0 * s, f"DA: [{lo / s:g}, 2] x mean(sigma_b) = {s:.4g} ppm"
 

@@ -102,30 +102,3 @@ def test_team_net_stacks_the_drones_rows(tmp_path):
         np.testing.assert_allclose(q[k], net.q_values(obs[k:k + 1])[0], rtol=1e-6)
     with pytest.raises(CheckpointError, match='no drone_'):
         team_net(str(tmp_path / 'nothing'))
-
-
-def test_slot_pairing_orders_states_rewards_and_starts():
-    from smog_planner.online import SlotPairing
-    p = SlotPairing()
-    p.state(0, 1, 'b')
-    p.state(0, 0, 'a')
-    assert list(p.ready()) == []                   # the episode's kind is not known yet
-    p.start(0, False)
-    assert list(p.ready()) == [(0, 0, False, None, 'a')]   # step 1 waits for its reward
-    p.reward(0, 2, -0.5)                           # early reward of a later step: kept
-    p.reward(0, 1, 0.25)
-    assert list(p.ready()) == [(0, 1, False, 0.25, 'b')]
-    p.state(0, 2, 'c')
-    assert list(p.ready()) == [(0, 2, False, -0.5, 'c')]
-    # An evaluation episode needs no rewards.
-    p.start(1, True)
-    p.state(1, 0, 'd')
-    p.state(1, 1, 'e')
-    assert [x[:4] for x in p.ready()] == [(1, 0, True, None), (1, 1, True, None)]
-    # A training state whose reward never came, once a later episode's state is in.
-    p.start(2, False)
-    p.state(2, 3, 'f')
-    p.state(3, 0, 'g')
-    p.start(3, False)
-    assert list(p.ready()) == [(3, 0, False, None, 'g')] and p.dropped == [(2, 3)]
-    assert set(p.evaluation) == {3} and not p.rewards   # nothing of old episodes is kept
