@@ -106,9 +106,9 @@ class AssimilatorNode(Node):
         self.create_timer(0.05, self.check_silence)
         if not (p.resend_s >= 0 and np.isfinite(p.resend_s)):
             raise ValueError(f'resend_s must be finite and >= 0 s, got {p.resend_s!r}')
-        self.resend_s, self.said_at = p.resend_s, -np.inf
+        self.resend_s, self.published_at = p.resend_s, -np.inf
         if p.resend_s > 0:
-            self.create_timer(p.resend_s / 4, self.say_again)
+            self.create_timer(p.resend_s / 4, self.resend_mission_state)
         self.create_timer(p.diagnostics_period_s, self.publish_diagnostics)
         self.finished = False
         # Episode 0 waits for the fleet: every drone heard, every policy (plus `viewers`, e.g.
@@ -213,7 +213,7 @@ class AssimilatorNode(Node):
         m.header.stamp, m.header.frame_id = self._stamp(), 'map'
         self.last_start = m
         self._publish(self.start_pub, m)
-        self.said_at = self._now()
+        self.published_at = self._now()
         kind = 'evaluation episode' if nxt.evaluation else 'episode'
         self.get_logger().info(f'{kind} {plan.episode}: start cells {plan.start_cells.tolist()}')
 
@@ -327,7 +327,7 @@ class AssimilatorNode(Node):
         s.header.stamp, s.header.frame_id = stamp, 'map'
         self.last_state = s
         self._publish(self.state_pub, s)
-        self.said_at = self._now()
+        self.published_at = self._now()
         if not self.replaying:
             analysis, variance = maps()
             self.analysis_pub.publish(analysis)
@@ -373,14 +373,14 @@ class AssimilatorNode(Node):
         else:
             self.begin()
 
-    def say_again(self):
+    def resend_mission_state(self):
         """A slot that waits may wait for what a listener refused or missed (a stranger on
         the topic, a restart): say where the mission stands again (the background, the start,
         the last reward and state); every listener takes a repeat as a duplicate."""
         now = self._now()
-        if not self.started or self.finished or now - self.said_at < self.resend_s:
+        if not self.started or self.finished or now - self.published_at < self.resend_s:
             return
-        self.said_at = now
+        self.published_at = now
         self.background_pub.publish(self.background_msg)
         for pub, msg in ((self.start_pub, self.last_start), (self.reward_pub, self.last_reward),
                          (self.state_pub, self.last_state)):

@@ -18,7 +18,7 @@ import time
 
 import rclpy
 
-from smog_bringup.runner import fly_or_exit, isolate_ros_graph
+from smog_bringup.runner import fly_benchmark_mission, isolate_ros_graph
 from smog_common.mission import MissionConfig
 from smog_msgs.msg import GlobalState
 from smog_planner.train_config import preset
@@ -29,10 +29,11 @@ N, SEED = 3, 0
 def ros_rate(arguments: dict) -> tuple[int, float]:
     """(slots, seconds between the first and the last global state) of one mission."""
     states = []
-    fly_or_exit({'n_drones': N, 'seed': SEED, 'viewers': 1, 'views': 'false', **arguments},
-                timeout=1800, what='bench-online',
-                observe=[(GlobalState, '/smog/global_state',
-                          lambda m: states.append((time.perf_counter(), m.step)))])
+    fly_benchmark_mission({'n_drones': N, 'seed': SEED, 'viewers': 1, 'views': 'false',
+                           **arguments},
+                          timeout=1800, what='bench-online',
+                          observe=[(GlobalState, '/smog/global_state',
+                                    lambda m: states.append((time.perf_counter(), m.step)))])
     slots = sum(1 for _, step in states if step >= 1)
     return slots, states[-1][0] - states[0][0]
 

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import rclpy
 
-from smog_bringup.runner import fly_or_exit, isolate_ros_graph
+from smog_bringup.runner import fly_benchmark_mission, isolate_ros_graph
 from smog_msgs.msg import EpisodeStart, GlobalState
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, run_episode
@@ -29,7 +29,7 @@ def ros_run(n_drones, episodes, seed, security=True, what='bench-ros', **argumen
     navigation, or as `arguments` (launch arguments) say."""
     states, starts = [], {}
     rclpy.init()
-    wall = fly_or_exit(
+    wall = fly_benchmark_mission(
         {'n_drones': n_drones, 'mode': 'random', 'episodes': episodes, 'seed': seed,
          'viewers': 1, 'security': 'true' if security else 'false', **arguments},
         timeout=1800, what=what, observe=[

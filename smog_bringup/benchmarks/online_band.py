@@ -17,7 +17,7 @@ import tempfile
 
 import numpy as np
 
-from smog_bringup.runner import fly_or_exit, isolate_ros_graph
+from smog_bringup.runner import fly_benchmark_mission, isolate_ros_graph
 from smog_common.atomic import write_atomic
 from smog_common.mission import MissionConfig
 
@@ -25,10 +25,11 @@ N, BUDGET = 3, 500.0
 
 
 def ros_curve(steps, eval_every, eval_episodes, run_dir):
-    fly_or_exit({'n_drones': N, 'mode': 'train', 'seed': 0, 'budget': BUDGET, 'steps': steps,
-                 'eval_every': eval_every, 'eval_episodes': eval_episodes, 'run_dir': run_dir,
-                 'preset': 'quick', 'checkpoint_every': 5000, 'views': 'false'},
-                timeout=6 * 3600, what='online_band')
+    fly_benchmark_mission({'n_drones': N, 'mode': 'train', 'seed': 0, 'budget': BUDGET,
+                           'steps': steps, 'eval_every': eval_every,
+                           'eval_episodes': eval_episodes, 'run_dir': run_dir,
+                           'preset': 'quick', 'checkpoint_every': 5000, 'views': 'false'},
+                          timeout=6 * 3600, what='online_band')
     with open(os.path.join(run_dir, 'curve.csv')) as f:
         rows = list(csv.DictReader(f))
     return np.array([float(r['step']) for r in rows]), \

@@ -5,9 +5,10 @@
 Runs the mission launch file once through the mission runner (runner.py: smog's launch
 runner as a subprocess; its prefixed output is streamed here) while an in-process rclpy
 Recorder writes every mission topic to OUT/mission.mcap, with the mission and its parameters
-as metadata. After the runner exits and the recording is closed, replay.write_report (the
-same function as `python -m smog_bringup.replay OUT/mission.mcap`) computes everything else
-from that recording (and, it being a simulation, from the scenario's truth):
+as metadata. After the runner exits and the recording is closed,
+replay.write_recording_report (the same function as `python -m smog_bringup.replay
+OUT/mission.mcap`) computes everything else from that recording (and, it being a simulation,
+from the scenario's truth):
   OUT/summary.json     per episode: slots, final MAE(x_a) and MAE(x_b) vs the truth, distance
                        flown and rewards per drone, lost drones, scheme, bias, alpha, delta, seed
   OUT/maps.png         truth, background x_b, final analysis x_a with the drones' tracks,
@@ -354,7 +355,7 @@ def run(args) -> int:
     def warn(line):
         print(f'{PREFIX} warning: {line}', file=sys.stderr, flush=True)
     try:
-        summary = replay.write_report(recording, out, warn)
+        summary = replay.write_recording_report(recording, out, warn)
     except (OSError, replay.ReplayError) as exc:
         raise DemoError(f'the report of {recording}: {exc}') from None
     counts = facts['recorded_messages']

@@ -200,14 +200,14 @@ def write_outputs(out, grid: Grid, origin, episode: int, analysis, variance,
 # ------------------------------------------------------------------------------ readings
 
 def readings(messages: Iterable[tuple[str, object]], ep, grid: Grid) -> list[Reading]:
-    """The readings of one episode (report.Episode) among a recording's (topic, message)
-    pairs (report.Tape.messages): the drones' observations that agree with the accepted
-    states, as the assimilator took them. A reading of slot t is kept when the state of slot
-    t has its drone active in the reading's cell, and (t > 0) not in that cell before (the
-    assimilator takes no reading at the cell a drone was already in: a drone that missed
-    the slot stays there); the first such copy per (step, drone), in file order. Landings
-    (no reading), messages not decoded or not proven (report.Unproven) and a drone's message
-    on another's topic are left out. In step, then drone order."""
+    """The readings of one episode (report.RecordedEpisode) among a recording's (topic,
+    message) pairs (report.RecordingContents.messages): the drones' observations that agree
+    with the accepted states, as the assimilator took them. A reading of slot t is kept when
+    the state of slot t has its drone active in the reading's cell, and (t > 0) not in that
+    cell before (the assimilator takes no reading at the cell a drone was already in: a drone
+    that missed the slot stays there); the first such copy per (step, drone), in file order.
+    Landings (no reading), messages not decoded or not proven (report.Unproven) and a drone's
+    message on another's topic are left out. In step, then drone order."""
     index = {d: i for i, d in enumerate(ep.ids or ())}
     kept = {}
     for topic, m in messages:

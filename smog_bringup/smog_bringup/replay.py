@@ -2,8 +2,8 @@
 
     python -m smog_bringup.replay RECORDING.mcap [--out DIR] [--keystore DIR]
 
-`make demo` writes its own outputs with write_report() from its recording once it is closed,
-so a replay of the demo's mission.mcap writes the same summary.json, maps.png and
+`make demo` writes its own outputs with write_recording_report() from its recording once it
+is closed, so a replay of the demo's mission.mcap writes the same summary.json, maps.png and
 convergence.png, and the same geo-referenced outputs of the last episode (the one maps.png
 shows; geo_outputs.py): analysis.tif and variance.tif (GeoTIFF: its final analysis x_a and
 posterior variance, in a Transverse Mercator at the mission's map_origin) and tracks.geojson
@@ -67,9 +67,9 @@ def run_record(facts: dict) -> dict[str, str]:
     return {'json': json.dumps(facts)}
 
 
-def _record(tape: report.Tape, name: str):
+def _record(contents: report.RecordingContents, name: str):
     try:
-        return json.loads(tape.metadata[name]['json'])
+        return json.loads(contents.metadata[name]['json'])
     except (KeyError, TypeError, ValueError):
         return None
 
@@ -91,9 +91,9 @@ _PARAMS = {'scenario': str, 'scheme': str, 'bias': str, 'alpha': float, 'delta':
            'seed': int}
 
 
-def _describe(tape: report.Tape, warn) -> tuple[Optional[dict], dict, dict]:
+def _describe(contents: report.RecordingContents, warn) -> tuple[Optional[dict], dict, dict]:
     """(mission or None, params, facts) of a recording, from its metadata records."""
-    described, facts = _record(tape, MISSION), _record(tape, RUN)
+    described, facts = _record(contents, MISSION), _record(contents, RUN)
     described = described if isinstance(described, dict) else {}
     mission, params = described.get('mission'), described.get('params')
     if not _whole(_PARAMS, params):
@@ -149,8 +149,8 @@ def verifier(keystore_dir: str) -> Callable[[str, bytes], Optional[str]]:
     return verify
 
 
-def _keystore_of(tape: report.Tape, given: Optional[str], warn) -> Optional[str]:
-    described = _record(tape, MISSION)
+def _keystore_of(contents: report.RecordingContents, given: Optional[str], warn) -> Optional[str]:
+    described = _record(contents, MISSION)
     named = (described.get('mission') or {}).get('keystore') if isinstance(described, dict) \
         else None
     root = given or named
@@ -161,10 +161,10 @@ def _keystore_of(tape: report.Tape, given: Optional[str], warn) -> Optional[str]
     return None
 
 
-def _map_origin(tape: report.Tape, warn) -> tuple[Optional[tuple], str]:
+def _map_origin(contents: report.RecordingContents, warn) -> tuple[Optional[tuple], str]:
     """(map_origin or None, where it comes from) of a recording: MISSION's, else the launch
     file's default."""
-    described = _record(tape, MISSION)
+    described = _record(contents, MISSION)
     mission = described.get('mission') if isinstance(described, dict) else None
     given = mission.get('map_origin') if isinstance(mission, dict) else None
     why = 'the recording names none'
@@ -183,11 +183,11 @@ def _map_origin(tape: report.Tape, warn) -> tuple[Optional[tuple], str]:
         return None, f"none ({why}; the launch file's default: {exc})"
 
 
-def _georeference(out: str, tape: report.Tape, recording: report.Recording,
+def _georeference(out: str, contents: report.RecordingContents, recording: report.Recording,
                   summary: dict, warn) -> dict:
     """analysis.tif, variance.tif and tracks.geojson of the last episode (maps.png's) in
     out; summary['georeference']."""
-    origin, source = _map_origin(tape, warn)
+    origin, source = _map_origin(contents, warn)
     said = {'map_origin': None if origin is None else
             {'lat': origin.lat, 'lon': origin.lon, 'alt_m': origin.alt},
             'from': source, 'crs': None if origin is None else geo_outputs.proj4(origin),
@@ -201,7 +201,7 @@ def _georeference(out: str, tape: report.Tape, recording: report.Recording,
     said['files'] = geo_outputs.write_outputs(
         out, recording.grid, origin, ep.episode, map_values(final.analysis),
         map_values(final.variance), last['cells_sensed'],
-        geo_outputs.readings(tape.messages, ep, recording.grid))
+        geo_outputs.readings(contents.messages, ep, recording.grid))
     said['episode'] = ep.episode
     return said
 
@@ -216,9 +216,9 @@ def _grid(params: dict):
     return mission_grid(SimpleNamespace(**{k: params[k] for k in names}))
 
 
-def write_report(recording_path: str, out: str,
-                 warn: Callable[[str], None] = lambda line: None,
-                 keystore: Optional[str] = None) -> dict:
+def write_recording_report(recording_path: str, out: str,
+                           warn: Callable[[str], None] = lambda line: None,
+                           keystore: Optional[str] = None) -> dict:
     """summary.json, maps.png and convergence.png in ``out`` from a recording, and the last
     episode's analysis.tif, variance.tif and tracks.geojson; the summary.
 
@@ -226,25 +226,25 @@ def write_report(recording_path: str, out: str,
     reported. The damage, the messages left out and the missing metadata go to warn(); what
     the mission lacks is report.problems(summary)."""
     from smog_drone_sim.scenario import scenario_from
-    tape = report.read_recording(recording_path)
-    keys = _keystore_of(tape, keystore, warn) if tape.metadata or tape.read else None
+    contents = report.read_recording(recording_path)
+    keys = _keystore_of(contents, keystore, warn) if contents.metadata or contents.read else None
     if keys:
         from smog_common.keystore import KeystoreError
         try:
-            tape = report.read_recording(recording_path, verifier(keys))
+            contents = report.read_recording(recording_path, verifier(keys))
         except KeystoreError as exc:
             raise ReplayError(str(exc)) from None
-    if not tape.read and not tape.metadata:
+    if not contents.read and not contents.metadata:
         raise ReplayError(f'{recording_path} holds no readable message: not an MCAP '
-                          f'recording, or cut short at its start ({tape.damage})')
-    if tape.damage:
-        warn(f'{tape.damage}; reporting the {tape.read} message(s) read before it')
-    mission, params, facts = _describe(tape, warn)
+                          f'recording, or cut short at its start ({contents.damage})')
+    if contents.damage:
+        warn(f'{contents.damage}; reporting the {contents.read} message(s) read before it')
+    mission, params, facts = _describe(contents, warn)
     try:
         scenario = scenario_from(params['scenario'] or '', _grid(params))
     except (OSError, ValueError) as exc:
         raise ReplayError(f"the mission's scenario {params['scenario']!r}: {exc}") from None
-    recording = report.collect(tape.messages, scenario.grid,
+    recording = report.collect(contents.messages, scenario.grid,
                                mission['episodes'] if mission else None,
                                report.slot_limit(params, scenario.grid))
     mission = dict(mission or _inferred(recording, params), scenario=scenario.name)
@@ -255,7 +255,7 @@ def write_report(recording_path: str, out: str,
         warn(f'left out {sum(odd.values())} recorded message(s) '
              f'({", ".join(f"{k} {n}" for k, n in odd.items())}):\n  ' + '\n  '.join(notes[:10]))
     summary = report.summarize(recording, scenario.truth, params, mission, facts)
-    summary['recording'] = {'messages_read': tape.read, 'damage': tape.damage}
+    summary['recording'] = {'messages_read': contents.read, 'damage': contents.damage}
     summary['authentication'] = {'keystore': keys, 'checked': keys is not None,
                                  'unauthenticated': recording.ignored['unauthenticated']}
     written = ['summary'] + (['maps', 'convergence'] if summary['episodes'] else [])
@@ -266,7 +266,7 @@ def write_report(recording_path: str, out: str,
     for path in OUTPUTS.values():  # nothing stale from an earlier report can pass for this one
         if os.path.exists(os.path.join(out, path)):
             os.remove(os.path.join(out, path))
-    summary['georeference'] = _georeference(out, tape, recording, summary, warn)
+    summary['georeference'] = _georeference(out, contents, recording, summary, warn)
     with open(paths['summary'], 'w') as f:
         json.dump(summary, f, indent=1)
     if summary['episodes']:
@@ -302,7 +302,7 @@ def main(argv=None) -> int:
     def warn(line):
         print(f'{PREFIX} warning: {line}', file=sys.stderr, flush=True)
     try:
-        summary = write_report(args.recording, args.out, warn, args.keystore)
+        summary = write_recording_report(args.recording, args.out, warn, args.keystore)
     except (OSError, ReplayError) as exc:
         print(f'{PREFIX} error: {exc}', file=sys.stderr)
         return 1

@@ -1,8 +1,8 @@
 """The demo's report from a mission recording: the numbers of summary.json (the pictures:
-plots.py; both written by replay.write_report, for `make demo` and for a replay).
+plots.py; both written by replay.write_recording_report, for `make demo` and for a replay).
 
-    tape = read_recording('out/demo/mission.mcap')       # what the file holds, as far as it goes
-    recording = collect(tape.messages, grid, episodes=1)
+    contents = read_recording('out/demo/mission.mcap')   # what the file holds, as far as it goes
+    recording = collect(contents.messages, grid, episodes=1)
     summary = summarize(recording, truth, params, mission, facts)
 
 Only what the mission accepted is reported: the assimilator's EpisodeStart, GlobalState (the
@@ -40,8 +40,9 @@ from smog_common.convert import map_grid, map_values
 from smog_common.grid import Grid
 from smog_common.state_form import StateIn, state_problem
 
-__all__ = ['IGNORED', 'Episode', 'Recording', 'Tape', 'Unproven', 'collect', 'problems',
-           'read_recording', 'result_line', 'slot_limit', 'summarize', 'summarize_episode']
+__all__ = ['IGNORED', 'RecordedEpisode', 'Recording', 'RecordingContents', 'Unproven', 'collect',
+           'problems', 'read_recording', 'result_line', 'slot_limit', 'summarize',
+           'summarize_episode']
 
 # Why a message is left out, as summary.json counts them:
 IGNORED = {
@@ -57,7 +58,7 @@ IGNORED = {
 
 
 @dataclass
-class Episode:
+class RecordedEpisode:
     """One episode as the assimilator published it: keyed messages, first copy kept."""
 
     episode: int
@@ -78,7 +79,7 @@ class Recording:
     grid: Grid
     slots: Optional[int] = None                      # slot_limit: later steps are orphans
     background: Optional[np.ndarray] = None          # x_b, the first well-formed map
-    episodes: dict = field(default_factory=dict)     # episode -> Episode (each has a state)
+    episodes: dict = field(default_factory=dict)     # episode -> RecordedEpisode (has a state)
     ignored: collections.Counter = field(default_factory=collections.Counter)  # kind -> n
     notes: list = field(default_factory=list)        # one line per message left out
 
@@ -97,7 +98,7 @@ class Unproven:
 
 
 @dataclass
-class Tape:
+class RecordingContents:
     """What could be read of a recording: (topic, message) of the report's topics in file
     order (None for a message that could not be decoded), the metadata records (name ->
     {key: value}), how many messages were read, and why reading stopped early (None: the
@@ -119,7 +120,7 @@ def _kind(topic: str) -> Optional[str]:
     return None
 
 
-def read_recording(path, verify=None) -> Tape:
+def read_recording(path, verify=None) -> RecordingContents:
     """The report's messages of an MCAP mission recording, read in file order (the order the
     recorder received them) as far as the file goes; OSError if it cannot be opened.
     verify(topic, data) -> None, or why the serialized message does not prove its sender
@@ -127,32 +128,32 @@ def read_recording(path, verify=None) -> Tape:
     from mcap.reader import NonSeekingReader
     from mcap_ros2.decoder import DecoderFactory
     decoders, factory = {}, DecoderFactory()
-    tape = Tape([], {})
+    contents = RecordingContents([], {})
     size = os.path.getsize(path)
     with open(path, 'rb') as f:
         try:
             # Metadata first: the demo writes the mission's at the start, where a cut file
             # still has it.
             for record in NonSeekingReader(f).iter_metadata():
-                tape.metadata[record.name] = dict(record.metadata)
+                contents.metadata[record.name] = dict(record.metadata)
         except Exception:   # the message pass below says where the file breaks
             pass
         f.seek(0)
         try:
             for schema, channel, message in NonSeekingReader(f, validate_crcs=True) \
                     .iter_messages(log_time_order=False):
-                tape.read += 1
+                contents.read += 1
                 if not _kind(channel.topic):
                     continue
                 why = verify(channel.topic, message.data) if verify else None
-                tape.messages.append((channel.topic, Unproven(why) if why else _decode(
+                contents.messages.append((channel.topic, Unproven(why) if why else _decode(
                     decoders, factory, schema, channel, message.data)))
         # A damaged file raises whatever its parser trips on (a short read, a CRC, a bad
         # record): what was read stands.
         except Exception as exc:
-            tape.damage = (f'the file is damaged after {tape.read} message(s) of its {size} '
-                           f'bytes: {exc!r}')
-    return tape
+            contents.damage = (f'the file is damaged after {contents.read} message(s) of its '
+                               f'{size} bytes: {exc!r}')
+    return contents
 
 
 def _decode(decoders, factory, schema, channel, data):
@@ -235,9 +236,9 @@ def _repeat(recording: Recording, what: str, same: bool):
         recording.ignore('conflicting', what, 'its key is kept with other contents')
 
 
-def _keep(recording: Recording, kind: str, m, what: str) -> Optional[Episode]:
-    """Keep an assimilator message by its key; the Episode an EpisodeStart started."""
-    ep = recording.episodes.get(m.episode) or Episode(m.episode)
+def _keep(recording: Recording, kind: str, m, what: str) -> Optional[RecordedEpisode]:
+    """Keep an assimilator message by its key; the RecordedEpisode an EpisodeStart started."""
+    ep = recording.episodes.get(m.episode) or RecordedEpisode(m.episode)
     ids = tuple(m.drone_ids)
     if ep.ids is not None and ids != ep.ids:
         recording.ignore('conflicting', what, f'drones {list(ids)}, the episode has '
@@ -390,7 +391,7 @@ def _spans(steps) -> str:
     return ', '.join(f'{a}-{b}' if b > a else f'{a}' for a, b in runs)
 
 
-def _missing(ep: Episode, last: int) -> list[str]:
+def _missing(ep: RecordedEpisode, last: int) -> list[str]:
     missing = [] if ep.start is not None else ['its EpisodeStart']
     for what, by_step, first in (('global states', ep.states, 0), ('rewards', ep.rewards, 1)):
         gaps = [t for t in range(first, last + 1) if t not in by_step]
@@ -401,7 +402,7 @@ def _missing(ep: Episode, last: int) -> list[str]:
     return missing
 
 
-def _flights(ep: Episode, grid: Grid, steps: list) -> dict:
+def _flights(ep: RecordedEpisode, grid: Grid, steps: list) -> dict:
     # Per drone, from the accepted states: distance between its positions, budget used,
     # the cells it sensed, moves; and the lost (inactive without a landing that agrees).
     first = ep.states[steps[0]]
@@ -433,7 +434,7 @@ def _flights(ep: Episode, grid: Grid, steps: list) -> dict:
             'moves': moves, 'cells_sensed': cells}
 
 
-def _landed(ep: Episode, grid: Grid, d: str, i: int, steps: list) -> bool:
+def _landed(ep: RecordedEpisode, grid: Grid, d: str, i: int, steps: list) -> bool:
     # The drone said it landed in the slot where the states see it stop, in the cell they
     # have it in then (a landed drone stays where it landed).
     on = [t for t in steps if ep.states[t].active[i]]
@@ -443,7 +444,7 @@ def _landed(ep: Episode, grid: Grid, d: str, i: int, steps: list) -> bool:
     return any(after < t <= off and c == cell for t, c in ep.landings[d])
 
 
-def summarize_episode(ep: Episode, grid: Grid, truth: np.ndarray,
+def summarize_episode(ep: RecordedEpisode, grid: Grid, truth: np.ndarray,
                       x_b: Optional[np.ndarray], params: dict, seed: int) -> dict:
     """One episode of summary.json: MAE per slot, rewards, flights; None where the recording
     lacks a slot (listed in 'missing')."""

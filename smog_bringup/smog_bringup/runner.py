@@ -17,9 +17,9 @@ copied to ``stream`` when given.
 
 The stall watchdog sees the mission's progress where the global state is: a new
 (episode, step) key of /smog/global_state in an observer node of the caller's (the demo's
-recorder, fly_or_exit's observer) fed to a Progress. Repeats (at-least-once resends, a
-restarted assimilator's journal) are no progress. The clock starts with the runner, so
-start-up counts: STALL_S is above the assimilator's 60 s wait for its fleet.
+recorder, fly_benchmark_mission's observer) fed to a Progress. Repeats (at-least-once
+resends, a restarted assimilator's journal) are no progress. The clock starts with the
+runner, so start-up counts: STALL_S is above the assimilator's 60 s wait for its fleet.
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ from . import launch_main
 from .launcher.supervision import FAILED
 
 __all__ = ['MissionRunner', 'Progress', 'RunnerTimeout', 'STALL_S', 'isolate_ros_graph',
-           'fly_or_exit']
+           'fly_benchmark_mission']
 
 _POLL_S = 0.1
 # Default stall limit, s: a slot at time scale 0 takes well under a second, and the
@@ -221,8 +221,8 @@ class MissionRunner:
         return status
 
 
-def fly_or_exit(arguments: Mapping[str, object], *, timeout: float, what: str,
-                observe=(), stall_s: float = STALL_S) -> float:
+def fly_benchmark_mission(arguments: Mapping[str, object], *, timeout: float, what: str,
+                          observe=(), stall_s: float = STALL_S) -> float:
     """A benchmark's mission, flown to its end: returns its wall time (s). observe:
     (message type, topic, callback) subscriptions of an rclpy node of this process, spun
     while it flies (reliable, transient local, deep: a late joiner misses nothing; the

@@ -2,8 +2,8 @@
 variance.tif read back with rasterio (values, CRS, every pixel centre's lon/lat against
 smog_drone_sim.geo, the exact conversion the MAVLink bridges fly by), tracks.geojson (lon/lat
 order, features), the readings taken from a recording, and the report path: `python -m
-smog_bringup.replay` (replay.write_report, the demo's own report) on test_report's recording
-of a small mission, with and without a map_origin in it."""
+smog_bringup.replay` (replay.write_recording_report, the demo's own report) on test_report's
+recording of a small mission, with and without a map_origin in it."""
 import importlib.util
 import json
 import math
@@ -285,7 +285,7 @@ def _on_grid(tmp_path, grid_params):
 def test_the_report_is_made_on_the_missions_grid(tmp_path):
     grid = {'grid_width': R.GRID.width, 'grid_height': R.GRID.height,
             'resolution': R.GRID.resolution}
-    summary = replay.write_report(str(_on_grid(tmp_path, grid)), str(tmp_path / 'out'))
+    summary = replay.write_recording_report(str(_on_grid(tmp_path, grid)), str(tmp_path / 'out'))
     assert summary['episodes'] and summary['georeference']['files']
     with rasterio.open(tmp_path / 'out' / 'analysis.tif') as tif:
         assert (tif.width, tif.height, tif.res) == (3, 2, (10.0, 10.0))
@@ -295,4 +295,4 @@ def test_a_recording_whose_field_is_not_on_its_grid_is_refused(tmp_path):
     path = _on_grid(tmp_path, {'grid_width': 10, 'grid_height': 10, 'resolution': 50.0})
     with pytest.raises(replay.ReplayError, match="on a grid of 3 x 2 cells of 10 m; the "
                        "mission's is 10 x 10 cells of 50 m"):
-        replay.write_report(str(path), str(tmp_path / 'out'))
+        replay.write_recording_report(str(path), str(tmp_path / 'out'))

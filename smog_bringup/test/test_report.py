@@ -2,7 +2,7 @@
 two drones, two slots; drone_0 is lost in slot 2 (silent: the state keeps it where it was),
 drone_1 lands in slot 2. Table-driven over what a recording can hold besides that mission:
 repeats, forged and malformed messages, NaN maps, out-of-order and missing slots. Then
-`python -m smog_bringup.replay` (replay.write_report, the demo's own report) on whole,
+`python -m smog_bringup.replay` (replay.write_recording_report, the demo's own report) on whole,
 damaged and foreign recordings of it."""
 import copy
 import json
@@ -366,10 +366,10 @@ def test_a_recording_is_read_back_without_rclpy(tmp_path):
     path = _write(tmp_path / 'mission.mcap', _mission() + [('/diagnostics', _diagnostics())],
                   [('smog_mission', {'json': '{}'})])
     _, expected = _summary(_mission())
-    tape = report.read_recording(path)
-    assert (tape.read, tape.damage, tape.metadata) == (len(_mission()) + 1, None,
-                                                       {'smog_mission': {'json': '{}'}})
-    assert report.summarize(report.collect(tape.messages, GRID, 1), TRUTH, PARAMS, MISSION,
+    contents = report.read_recording(path)
+    assert (contents.read, contents.damage, contents.metadata) == (
+        len(_mission()) + 1, None, {'smog_mission': {'json': '{}'}})
+    assert report.summarize(report.collect(contents.messages, GRID, 1), TRUTH, PARAMS, MISSION,
                             FACTS) == expected
     probe = ('import sys; from smog_bringup import report; '
              f"t = report.read_recording({str(path)!r}); "
@@ -392,10 +392,10 @@ def test_a_damaged_recording_is_read_as_far_as_it_goes(tmp_path, damage, read, w
     data = _write(tmp_path / 'whole.mcap', messages).read_bytes()
     cut = tmp_path / 'cut.mcap'
     cut.write_bytes(damage(data))
-    tape = report.read_recording(cut)
-    assert read[0] <= tape.read < read[1] and len(tape.messages) <= tape.read
-    assert tape.damage.startswith(f'the file is damaged after {tape.read} message(s)')
-    assert why in tape.damage
+    contents = report.read_recording(cut)
+    assert read[0] <= contents.read < read[1] and len(contents.messages) <= contents.read
+    assert contents.damage.startswith(f'the file is damaged after {contents.read} message(s)')
+    assert why in contents.damage
 
 
 def _diagnostics():

@@ -196,7 +196,7 @@ class Verifier:
                            'mission')
         if not trust.may_speak(a.signer, topic):
             return Verdict('unauthenticated', f'{a.signer} may not publish on {topic} '
-                           f'(only {trust.speakers(topic)} may)')
+                           f'(only {trust.allowed_publishers(topic)} may)')
         if not _verifies(trust.keys[a.signer], canonical(topic, msg), bytes(a.signature)):
             return Verdict('unauthenticated', f'the signature of {a.signer} does not verify '
                            '(altered, or signed with another key)')

@@ -118,7 +118,7 @@ class Trust:
     def may_speak(self, identity: str, topic: str) -> bool:
         return topic in self.topics.get(identity, ())
 
-    def speakers(self, topic: str) -> list:
+    def allowed_publishers(self, topic: str) -> list:
         return sorted(i for i, t in self.topics.items() if topic in t)
 
 

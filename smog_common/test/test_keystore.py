@@ -16,9 +16,9 @@ def test_create_makes_a_key_per_node_and_a_trust_file_of_who_speaks_where(tmp_pa
     assert sorted(trust.keys) == sorted(['/assimilator', '/drone_0/drone', '/drone_0/policy',
                                          '/drone_1/drone', '/drone_1/policy', '/views',
                                          '/recorder'])
-    assert trust.speakers('/drone_1/waypoint') == ['/drone_1/policy']
-    assert trust.speakers('/drone_0/observation') == ['/drone_0/drone']
-    assert trust.speakers('/smog/global_state') == ['/assimilator']
+    assert trust.allowed_publishers('/drone_1/waypoint') == ['/drone_1/policy']
+    assert trust.allowed_publishers('/drone_0/observation') == ['/drone_0/drone']
+    assert trust.allowed_publishers('/smog/global_state') == ['/assimilator']
     assert trust.topics['/views'] == frozenset()
     for identity in trust.keys:
         path = ks.key_file(root, identity)

@@ -49,12 +49,12 @@ import torch.nn.functional as F
 try:
     from smog_planner.c51 import BatchedC51, categorical_projection
     from smog_planner.c51_config import C51Config
-    from smog_planner.replay import MultiAgentReplayBuffer
+    from smog_planner.replay_buffer import MultiAgentReplayBuffer
 except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
     from smog_planner.c51 import BatchedC51, categorical_projection
     from smog_planner.c51_config import C51Config
-    from smog_planner.replay import MultiAgentReplayBuffer
+    from smog_planner.replay_buffer import MultiAgentReplayBuffer
 
 TARGET_UPDATES_PER_S = 60.0
 TARGET_RATIO = 2.0

@@ -79,7 +79,7 @@ from .c51_checkpoint import (
 from .c51_config import C51Config
 from .c51_network import StackedQNetworks
 from .checkpoint import CheckpointError
-from .replay import as_bool_mask
+from .replay_buffer import as_bool_mask
 
 __all__ = ["BatchedC51", "CheckpointError", "categorical_projection"]
 

@@ -1,6 +1,6 @@
 """What every checkpoint file of the planner shares (numpy only, no torch, no rclpy).
 
-The learners (c51_checkpoint.py, `.pt`), the replay buffer (replay.py, `.npz`) and the
+The learners (c51_checkpoint.py, `.pt`), the replay buffer (replay_buffer.py, `.npz`) and the
 trainer's state (train_state.py, JSON) each have their own on-disk layout, but all are
 written by `write_atomic`, carry a `format` name and `version` checked by `check_format`,
 and refuse a bad file with a `CheckpointError` that names the file and the reason.

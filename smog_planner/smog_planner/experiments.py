@@ -64,8 +64,8 @@ from . import sweep
 from .env import SmogParallelEnv
 from .experiments_config import (
     COMMANDS,
+    EXPERIMENT_PRESETS,
     LEARNED,
-    PRESETS,
     SHIPPED,
     Learned,
     Preset,
@@ -75,7 +75,7 @@ from .experiments_config import (
     seeds_of,
     settings_of,
 )
-from .experiments_report import write_report
+from .experiments_report import write_experiment_report
 from .policies import LearnedPolicy, make_policy, run_episode
 
 EVAL_SEED0 = 10_000   # evaluation blocks reset from here on: start cells training never draws
@@ -198,13 +198,15 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
                 ray_address: str | None = None, log=print, grid: Grid | None = None
                 ) -> dict[str, str]:
     """Run (or resume) one command's jobs and write its report; returns the files written.
-    preset: a name of PRESETS or a Preset. grid: the missions' grid (default: the paper's)."""
+    preset: a name of EXPERIMENT_PRESETS or a Preset. grid: the missions' grid (default: the
+    paper's)."""
     if command not in COMMANDS:
         raise ValueError(f'unknown experiment {command!r}; choose one of {sorted(COMMANDS)}')
     if not isinstance(preset, Preset):
-        if preset not in PRESETS:
-            raise ValueError(f'unknown preset {preset!r}; choose one of {sorted(PRESETS)}')
-        preset = PRESETS[preset]
+        if preset not in EXPERIMENT_PRESETS:
+            raise ValueError(f'unknown preset {preset!r}; '
+                             f'choose one of {sorted(EXPERIMENT_PRESETS)}')
+        preset = EXPERIMENT_PRESETS[preset]
     preset_name = preset.name
     out = out or os.path.join('runs', 'experiments', f'{command}-{preset_name}{grid_tag(grid)}')
     os.makedirs(out, exist_ok=True)
@@ -216,14 +218,14 @@ def run_command(command: str, preset: str | Preset, out: str | None = None, work
         f'{len(jobs)} jobs into {out}')
     records = sweep.run_jobs(run_job, jobs, out, workers=workers, ray_address=ray_address,
                              log=log)
-    return write_report(command, preset, out, records, settings_of(command, grid))
+    return write_experiment_report(command, preset, out, records, settings_of(command, grid))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='python -m smog_planner.experiments',
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('command', choices=sorted(COMMANDS))
-    ap.add_argument('--preset', choices=sorted(PRESETS), default='quick')
+    ap.add_argument('--preset', choices=sorted(EXPERIMENT_PRESETS), default='quick')
     ap.add_argument('--cells-steps', type=int, help="training steps of DA-IQL-Cells and its "
                     "ablations instead of the preset's (the preset is then named "
                     "<preset>-cells<N> in every output)")
@@ -237,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     'names then end in -grid<W>x<H>r<resolution>')
     ap.add_argument('--resolution', type=float, help='m between cell centres (default 50)')
     a = ap.parse_args(argv)
-    preset = PRESETS[a.preset]
+    preset = EXPERIMENT_PRESETS[a.preset]
     if a.cells_steps is not None:
         if a.cells_steps < 0:
             ap.error('--cells-steps must be >= 0')

@@ -122,7 +122,7 @@ class Preset:
         return dataclasses.replace(self, **changes)
 
 
-PRESETS = {
+EXPERIMENT_PRESETS = {
     'quick': Preset('quick', seeds=2, claim_seeds=3, steps=1500, cells_steps=6000,
                     eval_episodes=8, eval_every=250,
                     c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,

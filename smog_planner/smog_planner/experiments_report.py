@@ -91,8 +91,8 @@ def _order(names, wanted):
     return [m for m in wanted if m in names]
 
 
-def write_report(command: str, preset: Preset, out: str, records: dict[str, dict],
-                 settings: list[Setting] | None = None) -> dict[str, str]:
+def write_experiment_report(command: str, preset: Preset, out: str, records: dict[str, dict],
+                            settings: list[Setting] | None = None) -> dict[str, str]:
     """settings: the command's, as its jobs flew them (default: COMMANDS', the default
     grid's)."""
     rows = [{'preset': preset.name, **r} for r in result_rows(records)]

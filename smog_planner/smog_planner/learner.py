@@ -10,7 +10,7 @@ import numpy as np
 from .c51 import BatchedC51
 from .c51_config import C51Config
 from .checkpoint import CheckpointError, restore_rng
-from .replay import MultiAgentReplayBuffer
+from .replay_buffer import MultiAgentReplayBuffer
 
 
 def agent_streams(seed: int, agent: int) -> tuple[np.random.Generator, np.random.Generator]:

@@ -34,7 +34,7 @@ from smog_common.atomic import write_atomic
 from .c51 import BatchedC51
 from .checkpoint import CheckpointError, check_format
 from .learner import Learner
-from .replay import MultiAgentReplayBuffer
+from .replay_buffer import MultiAgentReplayBuffer
 
 STATE_FORMAT = 'smog_planner.online.OnlineLearner'
 STATE_VERSION = 1

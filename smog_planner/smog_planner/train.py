@@ -111,13 +111,20 @@ from .learner import Learner, agent_streams
 from .observation import obs_dim
 from .policies import Lawnmower, LearnedPolicy, RandomNavigation, run_episode
 from .team_view import view_from_env
-from .train_config import PRESETS, TrainConfig, c51_config, mean_sigma_b, preset, support_for
+from .train_config import (
+    TRAIN_PRESETS,
+    TrainConfig,
+    c51_config,
+    mean_sigma_b,
+    preset,
+    support_for,
+)
 from .train_files import METRIC_COLUMNS, RunFiles, read_metrics, truncate_metrics
 from .train_plots import plot_curves
 from .train_state import (
-    Episode,
     LoopState,
     RowAccumulator,
+    TrainingEpisode,
     fingerprint,
     load_net,
     load_replay,
@@ -125,7 +132,7 @@ from .train_state import (
     write_state,
 )
 
-__all__ = ["TrainConfig", "PRESETS", "preset", "Trainer", "train", "evaluate",
+__all__ = ["TrainConfig", "TRAIN_PRESETS", "preset", "Trainer", "train", "evaluate",
            "support_for", "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
 
 
@@ -338,7 +345,7 @@ class Trainer:
         else:
             learner = Learner.create(d, a, c51, cfg.seed, range(n), device=cfg.device)
         episode_rng = np.random.default_rng(cfg.mission.seed)  # the assimilator's stream
-        state = LoopState(0, 0.0, Episode.start(episode_rng, s.team.env.grid.n, n),
+        state = LoopState(0, 0.0, TrainingEpisode.start(episode_rng, s.team.env.grid.n, n),
                           RowAccumulator(), episode_rng)
         s.team.reset(state.episode.start_cells, 0)
         write_atomic(files.metrics, ",".join(METRIC_COLUMNS) + "\n")
@@ -405,7 +412,7 @@ class Trainer:
         if not team.env.agents:  # every drone landed: next episode, new random start cells
             st.episodes += 1
             st.tally.add_episode(st.episode, float(info["mae_analysis"]))
-            st.episode = Episode.start(st.episode_rng, team.env.grid.n, len(team.agents))
+            st.episode = TrainingEpisode.start(st.episode_rng, team.env.grid.n, len(team.agents))
             team.reset(st.episode.start_cells, st.episodes)
         return update
 

@@ -17,7 +17,7 @@ from smog_common.mission import grid_size
 
 from .checkpoint import CheckpointError
 from .train import train
-from .train_config import PRESETS, TrainConfig, preset
+from .train_config import TRAIN_PRESETS, TrainConfig, preset
 from .train_state import saved_config
 
 __all__ = ["main"]
@@ -27,7 +27,7 @@ __all__ = ["main"]
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m smog_planner.train_cli", description=(
         "Train the independent C51 drone policies offline (paper III.C / Table I)."))
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
+    p.add_argument("--preset", choices=sorted(TRAIN_PRESETS), default=None,
                    help="labelled configuration (default: paper; with --resume: the checkpoint's)")
     p.add_argument("--out", default=None, help="output folder (default runs/<preset>)")
     p.add_argument("--resume", action="store_true",

@@ -176,16 +176,16 @@ def _cells_quick() -> TrainConfig:
                        out="runs/cells_quick", preset="cells_quick", reward_norm=True)
 
 
-PRESETS: dict[str, Callable[[], TrainConfig]] = {"quick": _quick, "paper": _paper,
-                                                 "cells": _cells, "cells_quick": _cells_quick}
+TRAIN_PRESETS: dict[str, Callable[[], TrainConfig]] = {"quick": _quick, "paper": _paper,
+                                                       "cells": _cells, "cells_quick": _cells_quick}
 
 
 def preset(name: str, **changes) -> TrainConfig:
     """A labelled preset ('quick' | 'paper' | 'cells' | 'cells_quick'), with TrainConfig
     fields replaced by `changes`."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
-    return PRESETS[name]().replace(**changes)
+    if name not in TRAIN_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(TRAIN_PRESETS)}")
+    return TRAIN_PRESETS[name]().replace(**changes)
 
 
 # ============================================================================ support

@@ -30,11 +30,11 @@ from .c51 import BatchedC51
 from .c51_config import C51Config
 from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 from .learner import Learner
-from .replay import MultiAgentReplayBuffer
+from .replay_buffer import MultiAgentReplayBuffer
 from .train_config import RESUMABLE_FIELDS, TrainConfig
 from .train_files import CHECKPOINT_NAME, REPLAY_NAME, STATE_NAME, RunFiles
 
-__all__ = ["STATE_FORMAT", "STATE_VERSION", "Episode", "RowAccumulator", "LoopState",
+__all__ = ["STATE_FORMAT", "STATE_VERSION", "TrainingEpisode", "RowAccumulator", "LoopState",
            "fingerprint", "write_state", "load_state", "load_net", "load_replay",
            "saved_config"]
 
@@ -56,7 +56,7 @@ def _mean(xs: Sequence[float]) -> float:
 
 # ============================================================================ loop state
 @dataclass
-class Episode:
+class TrainingEpisode:
     """The training episode in flight; its start cells and joint actions replay it on resume."""
 
     start_cells: list[int]
@@ -65,7 +65,7 @@ class Episode:
     team_return: float
 
     @classmethod
-    def start(cls, rng: np.random.Generator, n_cells: int, n_agents: int) -> Episode:
+    def start(cls, rng: np.random.Generator, n_cells: int, n_agents: int) -> TrainingEpisode:
         """The next episode, its start cells drawn as the assimilator's Coordinator does."""
         return cls(random_start_cells(rng, n_cells, n_agents).tolist(), [], [0.0] * n_agents,
                    0.0)
@@ -88,7 +88,7 @@ class RowAccumulator:
         self.q_sum += float(np.mean(u["q_taken"]))
         self.n_updates += 1
 
-    def add_episode(self, ep: Episode, mae: float) -> None:
+    def add_episode(self, ep: TrainingEpisode, mae: float) -> None:
         self.returns.append(float(np.mean(ep.returns)))
         self.team_returns.append(ep.team_return)
         self.maes.append(mae)
@@ -107,7 +107,7 @@ class LoopState:
 
     episodes: int                       # training episodes finished
     wall_before: float                  # training wall time of the earlier sessions (s)
-    episode: Episode
+    episode: TrainingEpisode
     tally: RowAccumulator               # towards the next metrics row
     episode_rng: np.random.Generator    # start cells of the training episodes
 
@@ -149,7 +149,7 @@ def load_state(path: str, cfg: TrainConfig) -> tuple[dict[str, Any], LoopState]:
             raise KeyError(sorted(missing))
         saved = TrainConfig.from_dict(st["config"]).to_dict()
         state = LoopState(int(st["episodes"]), float(st["wall_time_s"]),
-                          Episode(**st["episode"]), RowAccumulator(**st["acc"]),
+                          TrainingEpisode(**st["episode"]), RowAccumulator(**st["acc"]),
                           restore_rng(st["episode_rng"], path))
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: incomplete trainer state ({type(e).__name__}: {e})") from e

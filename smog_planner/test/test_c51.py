@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from smog_planner.c51 import BatchedC51, CheckpointError, categorical_projection
 from smog_planner.c51_checkpoint import write_checkpoint
 from smog_planner.c51_config import C51Config, agent_init_seed, linear_epsilon, support_bounds
-from smog_planner.replay import MultiAgentReplayBuffer
+from smog_planner.replay_buffer import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
 

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from smog_planner import c51, replay, train
+from smog_planner import c51, replay_buffer, train
 from smog_planner.checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 
 
@@ -55,5 +55,6 @@ def test_restore_rng_continues_the_stream():
 
 
 def test_one_error_type_for_every_checkpoint():
-    assert c51.CheckpointError is replay.CheckpointError is train.CheckpointError is CheckpointError
+    assert c51.CheckpointError is replay_buffer.CheckpointError is train.CheckpointError \
+        is CheckpointError
     assert issubclass(CheckpointError, ValueError)

@@ -118,7 +118,8 @@ def test_the_experiments_fly_the_grid_asked_for():
     default = experiments_config.settings_of('hard')[0]
     assert 'grid_width' not in default.params() and experiments_config.settings_of('hard', Grid()) \
         == experiments_config.settings_of('hard')
-    jobs = experiments.jobs_for('planners', experiments_config.PRESETS['quick'], '/tmp/x', grid)
+    quick = experiments_config.EXPERIMENT_PRESETS['quick']
+    jobs = experiments.jobs_for('planners', quick, '/tmp/x', grid)
     assert all(j.setting.endswith('-grid20x15r30') for j in jobs)
     for _, plumes in experiments._episodes(s, 0, 2):
         assert all(sc.grid == grid for sc in plumes.values())

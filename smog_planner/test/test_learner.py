@@ -9,7 +9,7 @@ import torch
 from smog_planner.c51 import BatchedC51, CheckpointError
 from smog_planner.c51_config import C51Config
 from smog_planner.learner import Learner, agent_streams
-from smog_planner.replay import MultiAgentReplayBuffer
+from smog_planner.replay_buffer import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
 

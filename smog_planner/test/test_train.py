@@ -16,7 +16,7 @@ from smog_planner.c51 import BatchedC51, CheckpointError
 from smog_planner.c51_config import support_bounds
 from smog_planner.env import SmogParallelEnv
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
-from smog_planner.replay import MultiAgentReplayBuffer
+from smog_planner.replay_buffer import MultiAgentReplayBuffer
 from smog_planner.train import TrainConfig, Trainer, evaluate, preset, support_for, train
 from smog_planner.train_cli import main
 from smog_planner.train_files import METRIC_COLUMNS, read_metrics

@@ -55,7 +55,7 @@ from .checkpoint import CheckpointError, check_format, restore_rng, write_atomic
 
 __all__ = ["CheckpointError", "MultiAgentReplayBuffer", "BATCH_KEYS", "as_bool_mask"]
 
-REPLAY_FORMAT = "smog_planner.replay.MultiAgentReplayBuffer"
+REPLAY_FORMAT = "smog_planner.replay.MultiAgentReplayBuffer"  # the module's old name, as saved
 REPLAY_FORMAT_VERSION = 2  # 2: one sampling Generator per agent
 
 #: keys of the dict returned by `MultiAgentReplayBuffer.sample` (all agent-major, (N, B, ...)).
