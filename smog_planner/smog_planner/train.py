@@ -105,11 +105,11 @@ from .c51 import BatchedC51
 from .c51_config import C51Config
 from .checkpoint import CheckpointError, write_atomic
 from .env import SmogParallelEnv
+from .evaluation import evaluate, team_baselines
 from .features import N_FEATURES, CellFeatures, act_in_turn
-from .greedy import GreedyVariance, GreedyVariancePerMetre
 from .learner import Learner, agent_streams
 from .observation import obs_dim
-from .policies import Lawnmower, LearnedPolicy, RandomNavigation, run_episode
+from .policies import LearnedPolicy
 from .team_view import view_from_env
 from .train_config import (
     TRAIN_PRESETS,
@@ -132,8 +132,8 @@ from .train_state import (
     write_state,
 )
 
-__all__ = ["TrainConfig", "TRAIN_PRESETS", "preset", "Trainer", "train", "evaluate",
-           "support_for", "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
+__all__ = ["TrainConfig", "TRAIN_PRESETS", "preset", "Trainer", "train", "support_for",
+           "read_metrics", "METRIC_COLUMNS", "CheckpointError"]
 
 
 # ============================================================================ small helpers
@@ -204,38 +204,6 @@ class TeamRows:
 
 
 # ============================================================================ evaluation
-def evaluate(env: SmogParallelEnv, policy, seeds: Sequence[int],
-             scenarios: Optional[Sequence] = None) -> dict[str, float]:
-    """Play one episode per env seed with `policy` (on scenarios[j] for seed j, when given);
-    mean/std of the final MAE(x_a) etc."""
-    if scenarios is not None and len(scenarios) != len(seeds):
-        raise ValueError(f"{len(scenarios)} scenarios for {len(seeds)} evaluation seeds")
-    res = [run_episode(env, policy, seed=int(s),
-                       options=None if scenarios is None else {"scenario": scenarios[j]})
-           for j, s in enumerate(seeds)]
-    mae = np.array([r["mae_analysis"] for r in res])
-    return {"eval_mae_mean": float(mae.mean()), "eval_mae_std": float(mae.std()),
-            "eval_mae_background": float(np.mean([r["mae_background"] for r in res])),
-            "eval_team_return": float(np.mean([r["team_return"] for r in res])),
-            "eval_steps": float(np.mean([r["steps"] for r in res])),
-            "eval_illegal": int(sum(r["illegal_actions"] for r in res)),
-            "eval_mae_all": mae.tolist()}
-
-
-def _baselines(cfg: TrainConfig, env: SmogParallelEnv, seeds: Sequence[int],
-               scenarios: Optional[Sequence] = None) -> dict[str, Any]:
-    m = cfg.mission
-    pols = {"random": RandomNavigation(seed=0), "lawnmower": Lawnmower(),
-            "greedy_variance": GreedyVariance(m.alpha, m.delta, m.v0),
-            "greedy_variance_per_m": GreedyVariancePerMetre(m.alpha, m.delta, m.v0)}
-    out: dict[str, Any] = {"eval_seeds": list(map(int, seeds))}
-    for name, pol in pols.items():
-        e = evaluate(env, pol, seeds, scenarios)
-        out[name] = {"mae_mean": e["eval_mae_mean"], "mae_std": e["eval_mae_std"]}
-        out["mae_background"] = e["eval_mae_background"]
-    return out
-
-
 # ============================================================================ session
 @dataclass
 class Setup:
@@ -474,7 +442,7 @@ class Trainer:
             with open(self.files.baselines) as f:
                 baselines = json.load(f)
         else:
-            baselines = _baselines(self.cfg, self.setup.eval_env, self.setup.eval_seeds,
+            baselines = team_baselines(self.cfg, self.setup.eval_env, self.setup.eval_seeds,
                                    self.setup.eval_scenarios)
             write_atomic(self.files.baselines, json.dumps(baselines, indent=1))
         self.log("[train] baselines on the eval episodes: " + ", ".join(

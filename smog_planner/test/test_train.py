@@ -15,9 +15,10 @@ from smog_common.mission import MissionConfig, random_start_cells
 from smog_planner.c51 import BatchedC51, CheckpointError
 from smog_planner.c51_config import support_bounds
 from smog_planner.env import SmogParallelEnv
+from smog_planner.evaluation import evaluate
 from smog_planner.policies import RandomNavigation, make_policy, run_episode
 from smog_planner.replay_buffer import MultiAgentReplayBuffer
-from smog_planner.train import TrainConfig, Trainer, evaluate, preset, support_for, train
+from smog_planner.train import TrainConfig, Trainer, preset, support_for, train
 from smog_planner.train_cli import main
 from smog_planner.train_files import METRIC_COLUMNS, read_metrics
 from smog_planner.train_plots import plot_curves
