@@ -26,7 +26,7 @@ mission: setup
 	@$(ENV) python -m smog_bringup.launch_main $(ARGS)
 
 train: setup
-	@$(ENV) python -m smog_planner.train_cli $(ARGS)
+	@$(ENV) python -m smog_planner.learning.train_cli $(ARGS)
 
 test: setup
 	@$(ENV) bash tools/run_tests.sh

@@ -187,7 +187,7 @@ def test_a_checkpoint_that_cannot_fly_the_mission_is_refused_at_once(tmp_path, c
     starts, once, naming the file (not a WARN per state until the watchdog)."""
     path = tmp_path / f'{checkpoint}.pt'
     if checkpoint == 'one_drone':
-        from smog_planner.c51 import BatchedC51
+        from smog_planner.learning.c51 import BatchedC51
         from smog_planner.observation import obs_dim
         BatchedC51(1, obs_dim(100, 1), 101, seed=0).save(str(path))
     started = time.monotonic()

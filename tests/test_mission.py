@@ -10,8 +10,8 @@ from mission_harness import Mission, Observer
 
 from smog_common.convert import map_values
 from smog_planner.env import SmogParallelEnv
-from smog_planner.policies import make_policy
-from smog_planner.team_view import view_from_env
+from smog_planner.planners.policies import make_policy
+from smog_planner.planners.team_view import view_from_env
 
 N = 3
 
@@ -44,7 +44,7 @@ def _done(o):
 def checkpoint(tmp_path_factory):
     """An (untrained) C51 learner for the greedy mode: what matters here is that the nodes
     and the env act identically with it."""
-    from smog_planner.c51 import BatchedC51
+    from smog_planner.learning.c51 import BatchedC51
     env = SmogParallelEnv(n_drones=N)
     path = tmp_path_factory.mktemp('c51') / 'checkpoint.pt'
     BatchedC51(N, env.observation_space('drone_0')['observation'].shape[0], env.n_actions,

@@ -14,9 +14,9 @@ from smog_bringup.runner import RunnerTimeout
 from smog_common.mission import MissionConfig
 from smog_common.qos import OBSERVER, OBSERVER_VOLATILE
 from smog_msgs.msg import EpisodeStart, GlobalState, LearnerStatus, Waypoint
-from smog_planner.online import generations, load_generation
-from smog_planner.train import Trainer
-from smog_planner.train_config import preset
+from smog_planner.learning.online import generations, load_generation
+from smog_planner.learning.train import Trainer
+from smog_planner.learning.train_config import preset
 
 N, SEED, BUDGET, STEPS = 3, 3, 500.0, 160
 
@@ -218,8 +218,8 @@ def _cmdline(pid):
 
 
 def test_online_training_starts_from_a_shipped_checkpoint_on_a_changed_plume(tmp_path):
-    from smog_planner.c51 import BatchedC51
     from smog_planner.env import SmogParallelEnv
+    from smog_planner.learning.c51 import BatchedC51
     env = SmogParallelEnv(n_drones=N)
     shipped = tmp_path / 'shipped.pt'
     net = BatchedC51(N, env.observation_space('drone_0')['observation'].shape[0], env.n_actions,

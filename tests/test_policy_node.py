@@ -17,8 +17,8 @@ from smog_common.convert import map_msg, map_values, points
 from smog_common.grid import Grid
 from smog_common.secure import hand_driven
 from smog_msgs.msg import GlobalState, PollutionMap, Waypoint
-from smog_planner.policies import make_policy
-from smog_planner.team_view import view_from_state
+from smog_planner.planners.policies import make_policy
+from smog_planner.planners.team_view import view_from_state
 
 ROOT = os.path.join(os.path.dirname(__file__), '..')
 POLICY = os.path.join(ROOT, 'ros2_ws', 'install', 'smog_planner', 'lib', 'smog_planner',

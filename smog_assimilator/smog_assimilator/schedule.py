@@ -1,7 +1,7 @@
 """Which episode the mission flies next: plain or training episodes until `episodes` or
 `steps`, and, for online training, blocks of evaluation episodes every `eval_every` steps.
 
-The evaluation protocol is the offline trainer's (smog_planner.train): the greedy policy on
+The evaluation protocol is the offline trainer's (smog_planner.learning.train): the greedy policy on
 episodes that start where SmogParallelEnv.reset(seed=s) starts them, for the held-out seeds
 s = eval_seed .. eval_seed + eval_episodes - 1, the same at every evaluation, never learned
 from. A block runs before the first training episode (the untrained learners), after the

@@ -21,7 +21,7 @@ import rclpy
 from smog_bringup.runner import fly_benchmark_mission, isolate_ros_graph
 from smog_common.mission import MissionConfig
 from smog_msgs.msg import GlobalState
-from smog_planner.train_config import preset
+from smog_planner.learning.train_config import preset
 
 N, SEED = 3, 0
 
@@ -39,7 +39,7 @@ def ros_rate(arguments: dict) -> tuple[int, float]:
 
 
 def in_process(preset_name: str, steps: int, budget: float) -> dict:
-    from smog_planner.train import Trainer
+    from smog_planner.learning.train import Trainer
     scheme = preset(preset_name).mission.scheme
     cfg = preset(preset_name, mission=MissionConfig(n_drones=N, budgets=budget, seed=SEED,
                                                     scheme=scheme),

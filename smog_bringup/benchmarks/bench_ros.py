@@ -21,7 +21,7 @@ import rclpy
 from smog_bringup.runner import fly_benchmark_mission, isolate_ros_graph
 from smog_msgs.msg import EpisodeStart, GlobalState
 from smog_planner.env import SmogParallelEnv
-from smog_planner.policies import RandomNavigation, run_episode
+from smog_planner.planners.policies import RandomNavigation, run_episode
 
 
 def ros_run(n_drones, episodes, seed, security=True, what='bench-ros', **arguments):

@@ -30,7 +30,7 @@ import bench_ros  # noqa: E402  (this folder's: the mission flown and its slots 
 from smog_bringup.runner import isolate_ros_graph  # noqa: E402
 from smog_common.mission import MissionConfig  # noqa: E402
 from smog_planner.env import SmogParallelEnv  # noqa: E402
-from smog_planner.policies import make_policy, run_episode  # noqa: E402
+from smog_planner.planners.policies import make_policy, run_episode  # noqa: E402
 
 MODE = 'greedy_variance_per_m'
 # (drones, grid width, height, resolution m, fleet, budget m)

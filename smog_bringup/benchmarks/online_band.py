@@ -37,9 +37,9 @@ def ros_curve(steps, eval_every, eval_episodes, run_dir):
 
 
 def offline_curve(seed, steps, eval_every, eval_episodes, out):
-    from smog_planner.train import Trainer
-    from smog_planner.train_config import preset
-    from smog_planner.train_files import read_metrics
+    from smog_planner.learning.train import Trainer
+    from smog_planner.learning.train_config import preset
+    from smog_planner.learning.train_files import read_metrics
     cfg = preset('quick', mission=MissionConfig(n_drones=N, budgets=BUDGET, seed=0), seed=seed,
                  total_steps=steps, eval_every=eval_every, eval_episodes=eval_episodes,
                  baselines=False, checkpoint_every=10 ** 9, out=out)

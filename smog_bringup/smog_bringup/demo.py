@@ -49,7 +49,7 @@ import time
 
 from smog_common import keystore, topics
 from smog_common.mission import MissionConfig, grid_size
-from smog_planner.policies import POLICY_NAMES
+from smog_planner.planners.policies import POLICY_NAMES
 
 from . import launch_main, launcher, replay, report
 from .runner import STALL_S, MissionRunner, Progress, RunnerTimeout, isolate_ros_graph

@@ -23,8 +23,8 @@ from rclpy.utilities import remove_ros_args
 from smog_common.mission import drone_ids
 from smog_common.spin import run_nodes
 from smog_drone_sim.drone_node import DroneNode
+from smog_planner.planners.shared import SharedPolicies
 from smog_planner.policy_node import PolicyNode
-from smog_planner.shared import SharedPolicies
 
 # ROS arguments followed by a value (rcl_arguments.c); the remaps among them are dropped.
 _WITH_VALUE = {'-p', '--param', '--params-file', '-r', '--remap', '--log-level', '-e',

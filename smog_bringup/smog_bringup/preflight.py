@@ -160,7 +160,7 @@ def _fleet_mismatch(n_drones: int, started: int) -> str:
 
 
 def _refusal(p) -> str:
-    from smog_planner.policies import make_policy  # torch only for a learned policy
+    from smog_planner.planners.policies import make_policy  # torch only for a learned policy
     try:
         p.fit(make_policy(p.mode, **p.policy_kwargs()))   # the grid's fit too
     except (ValueError, OSError) as e:

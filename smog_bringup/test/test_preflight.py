@@ -40,7 +40,7 @@ def test_out_of_range_mission_parameters(tmp_path, arg, why):
 
 
 def test_a_checkpoint_for_another_fleet_is_refused_naming_the_file(tmp_path):
-    from smog_planner.c51 import BatchedC51
+    from smog_planner.learning.c51 import BatchedC51
     from smog_planner.observation import obs_dim
     path = str(tmp_path / 'one_drone.pt')
     BatchedC51(1, obs_dim(100, 1), 101, seed=0).save(path)

@@ -52,8 +52,8 @@ def test_the_launcher_refuses_a_bad_grid_at_start(capsys):
 
 
 def test_a_fixed_action_checkpoint_for_another_grid_is_refused_naming_file_and_grids(tmp_path):
-    from smog_planner.c51 import BatchedC51
-    from smog_planner.experiments_config import SHIPPED
+    from smog_planner.experiments.config import SHIPPED
+    from smog_planner.learning.c51 import BatchedC51
     from smog_planner.observation import obs_dim
     path = str(tmp_path / 'paper.pt')
     BatchedC51(3, obs_dim(100, 3), 101, seed=0).save(path)

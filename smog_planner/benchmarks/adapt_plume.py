@@ -28,10 +28,10 @@ import tempfile
 import numpy as np
 
 from smog_common.atomic import write_atomic
-from smog_planner.c51 import BatchedC51
-from smog_planner.train import Trainer
-from smog_planner.train_config import preset
-from smog_planner.train_files import read_metrics
+from smog_planner.learning.c51 import BatchedC51
+from smog_planner.learning.train import Trainer
+from smog_planner.learning.train_config import preset
+from smog_planner.learning.train_files import read_metrics
 
 N = 3
 BUDGET = {name: float(preset(name).mission.budgets) for name in ('quick', 'cells')}  # m/drone

@@ -36,8 +36,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from smog_common.mission import MissionConfig  # noqa: E402
 from smog_planner.env import SmogParallelEnv  # noqa: E402
-from smog_planner.policies import make_policy  # noqa: E402
-from smog_planner.team_view import view_from_env  # noqa: E402
+from smog_planner.planners.policies import make_policy  # noqa: E402
+from smog_planner.planners.team_view import view_from_env  # noqa: E402
 
 GOAL_MS = 20.0
 PLANNERS = (('greedy_variance_per_m', {}), ('rollout_variance', {'candidates': 1}),

@@ -9,7 +9,7 @@ One "update" = sample a batch of 128 joint transitions from the replay buffer + 
 step of all N agents (target computation, loss, backward, Adam, periodic target copy).
 
 Variants (same networks obs -> 128 -> 64 -> A*51, same batch, same C51 maths):
-  batched                   smog_planner.c51.BatchedC51 (stacked weights, one computation)
+  batched                   smog_planner.learning.c51.BatchedC51 (stacked weights, one computation)
   batched, full logits      the same with the online output layer evaluated for all actions
                             (ablation: shows what the taken-action-only evaluation buys)
   loop of 1-agent batched   N separate BatchedC51(n_agents=1) learners updated one after the
@@ -47,14 +47,14 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 try:
-    from smog_planner.c51 import BatchedC51, categorical_projection
-    from smog_planner.c51_config import C51Config
-    from smog_planner.replay_buffer import MultiAgentReplayBuffer
+    from smog_planner.learning.c51 import BatchedC51, categorical_projection
+    from smog_planner.learning.c51_config import C51Config
+    from smog_planner.learning.replay_buffer import MultiAgentReplayBuffer
 except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-    from smog_planner.c51 import BatchedC51, categorical_projection
-    from smog_planner.c51_config import C51Config
-    from smog_planner.replay_buffer import MultiAgentReplayBuffer
+    from smog_planner.learning.c51 import BatchedC51, categorical_projection
+    from smog_planner.learning.c51_config import C51Config
+    from smog_planner.learning.replay_buffer import MultiAgentReplayBuffer
 
 TARGET_UPDATES_PER_S = 60.0
 TARGET_RATIO = 2.0

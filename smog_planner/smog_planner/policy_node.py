@@ -40,8 +40,8 @@ from smog_msgs.msg import (
 )
 
 from .params import PolicyParams
-from .policies import make_policy
-from .team_view import view_from_state
+from .planners.policies import make_policy
+from .planners.team_view import view_from_state
 from .turns import TurnTaking
 
 REFUSED = ('duplicate', 'conflict', 'stale', 'future', 'invalid', 'implausible', 'oversize')
@@ -220,8 +220,8 @@ class PolicyNode(Node):
         self.advance()
 
     def make_learner(self, grid, n_drones: int, i: int, drone_ids):
-        from .checkpoint import CheckpointError
-        from .learner_factory import LearnerPlan
+        from .learning.checkpoint import CheckpointError
+        from .learning.learner_factory import LearnerPlan
         plan, log = LearnerPlan.of(self.params, self.x_b, grid, n_drones), self.get_logger()
         if plan.features is not None:  # it chooses in turn, after the drones before it
             for k in drone_ids[:i]:

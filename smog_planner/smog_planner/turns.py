@@ -13,7 +13,7 @@ import numpy as np
 
 from smog_common.state_form import StateIn
 
-from .team_view import view_from_state, view_observations
+from .planners.team_view import view_from_state, view_observations
 
 
 class SlotPairing:

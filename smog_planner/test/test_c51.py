@@ -1,4 +1,4 @@
-"""Tests of the batched independent C51 learners (smog_planner.c51)."""
+"""Tests of the batched independent C51 learners (smog_planner.learning.c51)."""
 
 import dataclasses
 import math
@@ -10,10 +10,15 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from smog_planner.c51 import BatchedC51, CheckpointError, categorical_projection
-from smog_planner.c51_checkpoint import write_checkpoint
-from smog_planner.c51_config import C51Config, agent_init_seed, linear_epsilon, support_bounds
-from smog_planner.replay_buffer import MultiAgentReplayBuffer
+from smog_planner.learning.c51 import BatchedC51, CheckpointError, categorical_projection
+from smog_planner.learning.c51_checkpoint import write_checkpoint
+from smog_planner.learning.c51_config import (
+    C51Config,
+    agent_init_seed,
+    linear_epsilon,
+    support_bounds,
+)
+from smog_planner.learning.replay_buffer import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
 

@@ -1,12 +1,17 @@
-"""The shared checkpoint helpers (smog_planner.checkpoint): atomic writes, format checks,
+"""The shared checkpoint helpers (smog_planner.learning.checkpoint): atomic writes, format checks,
 RNG restore, and one CheckpointError for every checkpoint kind."""
 import os
 
 import numpy as np
 import pytest
 
-from smog_planner import c51, replay_buffer, train
-from smog_planner.checkpoint import CheckpointError, check_format, restore_rng, write_atomic
+from smog_planner.learning import c51, replay_buffer, train
+from smog_planner.learning.checkpoint import (
+    CheckpointError,
+    check_format,
+    restore_rng,
+    write_atomic,
+)
 
 
 def test_write_atomic_bytes_text_and_writer(tmp_path):

@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from smog_planner import experiments as E
-from smog_planner import experiments_config as C
-from smog_planner.sweep import Job
+from smog_planner.experiments import config as C
+from smog_planner.experiments import run as E
+from smog_planner.experiments.sweep import Job
 
 MICRO = C.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
                  eval_every=20,
@@ -86,7 +86,7 @@ def test_a_planners_numbers_are_its_episodes(tmp_path):
     """The stored evaluation is run_episode's, on the stated start cells and plumes."""
     from smog_drone_sim.family import family_plume
     from smog_planner.env import SmogParallelEnv
-    from smog_planner.policies import make_policy, run_episode
+    from smog_planner.planners.policies import make_policy, run_episode
     s = C.Setting('t', n_drones=2, budget=500.0, noise=1.0, plumes='family')
     res = E.evaluate_policy(make_policy('lawnmower'), s, seed=1, count=2)
     env = SmogParallelEnv(s.mission())

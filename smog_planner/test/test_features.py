@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 
-from smog_planner.c51 import BatchedC51
-from smog_planner.c51_config import C51Config
 from smog_planner.env import SmogParallelEnv
-from smog_planner.features import N_FEATURES, CellFeatures
-from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre
-from smog_planner.policies import LearnedPolicy
-from smog_planner.team_view import view_from_env
+from smog_planner.learning.c51 import BatchedC51
+from smog_planner.learning.c51_config import C51Config
+from smog_planner.planners.features import N_FEATURES, CellFeatures
+from smog_planner.planners.greedy import GreedyVariance, GreedyVariancePerMetre
+from smog_planner.planners.policies import LearnedPolicy
+from smog_planner.planners.team_view import view_from_env
 
 
 def _view(steps=3, seed=2, **kw):
@@ -103,7 +103,7 @@ def test_teammates_picks_count_as_read_and_as_where_they_will_be():
 
 
 def test_drones_act_in_turn_each_on_its_teammates_picks():
-    from smog_planner.features import act_in_turn
+    from smog_planner.planners.features import act_in_turn
     env, view = _view(steps=1)
     m, A = env.config, env.n_actions
     net = BatchedC51(3, A * N_FEATURES, A, C51Config(cell_features=N_FEATURES, hidden=(16,)),

@@ -7,15 +7,16 @@ import pytest
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig
 from smog_drone_sim.plume import fft07_surrogate
-from smog_planner import experiments, experiments_config
-from smog_planner.c51 import BatchedC51, CheckpointError
 from smog_planner.env import SmogParallelEnv
-from smog_planner.experiments_config import Setting
+from smog_planner.experiments import config as experiments_config
+from smog_planner.experiments import run as experiments
+from smog_planner.experiments.config import Setting
+from smog_planner.learning.c51 import BatchedC51, CheckpointError
+from smog_planner.learning.train import train
+from smog_planner.learning.train_config import preset
 from smog_planner.observation import obs_dim
 from smog_planner.params import PolicyParams
-from smog_planner.policies import LearnedPolicy, make_policy, run_episode
-from smog_planner.train import train
-from smog_planner.train_config import preset
+from smog_planner.planners.policies import LearnedPolicy, make_policy, run_episode
 
 SHIPPED = experiments_config.SHIPPED   # DA-IQL-Cells, trained on the 10 x 10 grid
 OTHER = dict(grid_width=20, grid_height=15, resolution=30.0)
@@ -128,7 +129,7 @@ def test_the_experiments_fly_the_grid_asked_for():
 
 
 def test_the_command_lines_take_the_grid(tmp_path):
-    from smog_planner.train_cli import _config, _parser
+    from smog_planner.learning.train_cli import _config, _parser
     p = _parser()
     a = p.parse_args(['--grid', '20x15', '--resolution', '30'])
     assert _config(a, p, preset('quick')).mission.grid == Grid(20, 15, 30.0)

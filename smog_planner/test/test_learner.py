@@ -1,4 +1,4 @@
-"""Tests of the per-step learning schedule (smog_planner.learner): warm-up, train_every,
+"""Tests of the per-step learning schedule (smog_planner.learning.learner): warm-up, train_every,
 RNG states, and the property online training over ROS 2 relies on: the learner of all N
 agents and N 1-agent learners (one per drone process) are the same computation."""
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from smog_planner.c51 import BatchedC51, CheckpointError
-from smog_planner.c51_config import C51Config
-from smog_planner.learner import Learner, agent_streams
-from smog_planner.replay_buffer import MultiAgentReplayBuffer
+from smog_planner.learning.c51 import BatchedC51, CheckpointError
+from smog_planner.learning.c51_config import C51Config
+from smog_planner.learning.learner import Learner, agent_streams
+from smog_planner.learning.replay_buffer import MultiAgentReplayBuffer
 
 torch.set_num_threads(1)
 

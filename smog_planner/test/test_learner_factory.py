@@ -10,13 +10,13 @@ import torch
 
 from smog_assimilator.blue import BlueParams
 from smog_common.grid import Grid
-from smog_planner.checkpoint import CheckpointError
-from smog_planner.features import N_FEATURES, CellFeatures
-from smog_planner.learner import Learner
-from smog_planner.learner_factory import LearnerPlan
+from smog_planner.learning.checkpoint import CheckpointError
+from smog_planner.learning.learner import Learner
+from smog_planner.learning.learner_factory import LearnerPlan
+from smog_planner.learning.online import generations
 from smog_planner.observation import obs_dim
-from smog_planner.online import generations
 from smog_planner.params import PolicyParams
+from smog_planner.planners.features import N_FEATURES, CellFeatures
 
 GRID = Grid(3, 3, 50.0)
 X_B = np.linspace(1.0, 9.0, GRID.n)

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from smog_planner.c51_config import C51Config
-from smog_planner.checkpoint import CheckpointError
-from smog_planner.learner import Learner
-from smog_planner.online import OnlineLearner, generations, resume, team_net
+from smog_planner.learning.c51_config import C51Config
+from smog_planner.learning.checkpoint import CheckpointError
+from smog_planner.learning.learner import Learner
+from smog_planner.learning.online import OnlineLearner, generations, resume, team_net
 
 D, A = 6, 5
 CFG = C51Config(hidden=(8,), batch_size=4, learning_starts=5, buffer_capacity=100)

@@ -6,18 +6,18 @@ import pytest
 from smog_assimilator.blue import blue_analysis
 from smog_common.grid import Grid
 from smog_drone_sim.kinematics import LAND, Fleet
-from smog_planner.c51 import BatchedC51
 from smog_planner.env import SmogParallelEnv
-from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre
+from smog_planner.learning.c51 import BatchedC51
 from smog_planner.observation import obs_dim
-from smog_planner.policies import (
+from smog_planner.planners.greedy import GreedyVariance, GreedyVariancePerMetre
+from smog_planner.planners.policies import (
     Lawnmower,
     LearnedPolicy,
     RandomNavigation,
     make_policy,
     run_episode,
 )
-from smog_planner.team_view import TeamView, view_from_env, view_from_state
+from smog_planner.planners.team_view import TeamView, view_from_env, view_from_state
 
 GRID = Grid()
 N_CELLS = GRID.n
@@ -101,7 +101,7 @@ def test_view_from_env_is_the_env_state():
     # The learned policy sees exactly what the env hands its agents.
     obs = env._observations(env.possible_agents)
     want = np.stack([obs[a]['observation'] for a in env.possible_agents])
-    from smog_planner.c51 import BatchedC51
+    from smog_planner.learning.c51 import BatchedC51
     enc = LearnedPolicy(BatchedC51(3, want.shape[1], env.n_actions)).observations(view)
     np.testing.assert_array_equal(enc, want)
 

@@ -9,10 +9,10 @@ from smog_assimilator.blue import BlueParams, factor
 from smog_common.grid import Grid
 from smog_drone_sim.background import correlation_matrix
 from smog_planner.env import SmogParallelEnv
-from smog_planner.greedy import GreedyVariance, GreedyVariancePerMetre
-from smog_planner.posterior import GridPosterior, merged_keys
-from smog_planner.rollout import RolloutVariance
-from smog_planner.team_view import view_from_env, view_from_state
+from smog_planner.planners.greedy import GreedyVariance, GreedyVariancePerMetre
+from smog_planner.planners.posterior import GridPosterior, merged_keys
+from smog_planner.planners.rollout import RolloutVariance
+from smog_planner.planners.team_view import view_from_env, view_from_state
 
 
 # ------------------------------------------------------------------ the dense reference

@@ -1,4 +1,4 @@
-"""Tests of the multi-agent replay buffer (smog_planner.replay_buffer)."""
+"""Tests of the multi-agent replay buffer (smog_planner.learning.replay_buffer)."""
 
 import json
 import os
@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from smog_planner.replay_buffer import BATCH_KEYS, CheckpointError, MultiAgentReplayBuffer
+from smog_planner.learning.replay_buffer import BATCH_KEYS, CheckpointError, MultiAgentReplayBuffer
 
 N, D, A = 3, 4, 6
 

@@ -5,10 +5,10 @@ import pytest
 
 from smog_drone_sim.kinematics import legal_moves
 from smog_planner.env import SmogParallelEnv
-from smog_planner.greedy import GreedyVariancePerMetre
-from smog_planner.policies import make_policy, run_episode
-from smog_planner.rollout import RolloutVariance
-from smog_planner.team_view import view_from_env
+from smog_planner.planners.greedy import GreedyVariancePerMetre
+from smog_planner.planners.policies import make_policy, run_episode
+from smog_planner.planners.rollout import RolloutVariance
+from smog_planner.planners.team_view import view_from_env
 
 
 def _dense_future(base, view, P, drone, target, cells, budgets, landed, slots):

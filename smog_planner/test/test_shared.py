@@ -3,9 +3,9 @@ exactly what the policy alone plans."""
 import numpy as np
 
 from smog_planner.env import SmogParallelEnv
-from smog_planner.policies import make_policy
-from smog_planner.shared import SharedPolicies, SharedPolicy, view_key
-from smog_planner.team_view import view_from_env
+from smog_planner.planners.policies import make_policy
+from smog_planner.planners.shared import SharedPolicies, SharedPolicy, view_key
+from smog_planner.planners.team_view import view_from_env
 
 
 class Counting:

@@ -8,8 +8,8 @@ import pytest
 from smog_common.convert import SLACK_BYTES
 from smog_common.grid import Grid
 from smog_common.state_gate import StateGate, StateIn
-from smog_planner.policies import make_policy
-from smog_planner.team_view import view_from_state
+from smog_planner.planners.policies import make_policy
+from smog_planner.planners.team_view import view_from_state
 
 GRID = Grid(4, 3, 50.0, (100.0, -200.0))     # not square: a transposition would show
 IDS = ('drone_0', 'drone_1', 'drone_2')

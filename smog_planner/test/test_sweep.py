@@ -1,5 +1,5 @@
-"""The experiment-sweep runner (smog_planner.sweep): job keys, resume, failures, progress,
-local worker processes and Ray, and the aggregation helpers."""
+"""The experiment-sweep runner (smog_planner.experiments.sweep): job keys, resume, failures,
+progress, local worker processes and Ray, and the aggregation helpers."""
 
 import csv
 import importlib
@@ -13,7 +13,14 @@ import time
 import numpy as np
 import pytest
 
-from smog_planner.sweep import Job, markdown_table, mean_ci, run_jobs, summarise, write_csv
+from smog_planner.experiments.sweep import (
+    Job,
+    markdown_table,
+    mean_ci,
+    run_jobs,
+    summarise,
+    write_csv,
+)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -12,16 +12,16 @@ import torch
 
 from smog_assimilator.blue import BlueParams
 from smog_common.mission import MissionConfig, random_start_cells
-from smog_planner.c51 import BatchedC51, CheckpointError
-from smog_planner.c51_config import support_bounds
 from smog_planner.env import SmogParallelEnv
-from smog_planner.evaluation import evaluate
-from smog_planner.policies import RandomNavigation, make_policy, run_episode
-from smog_planner.replay_buffer import MultiAgentReplayBuffer
-from smog_planner.train import TrainConfig, Trainer, preset, support_for, train
-from smog_planner.train_cli import main
-from smog_planner.train_files import METRIC_COLUMNS, read_metrics
-from smog_planner.train_plots import plot_curves
+from smog_planner.learning.c51 import BatchedC51, CheckpointError
+from smog_planner.learning.c51_config import support_bounds
+from smog_planner.learning.evaluation import evaluate
+from smog_planner.learning.replay_buffer import MultiAgentReplayBuffer
+from smog_planner.learning.train import TrainConfig, Trainer, preset, support_for, train
+from smog_planner.learning.train_cli import main
+from smog_planner.learning.train_files import METRIC_COLUMNS, read_metrics
+from smog_planner.learning.train_plots import plot_curves
+from smog_planner.planners.policies import RandomNavigation, make_policy, run_episode
 
 
 def _rows(path):
@@ -209,7 +209,7 @@ def test_bad_checkpoints_give_clear_errors(quick, tmp_path, capsys):
     assert main(["--resume", "--out", cfg.out, "--steps", "400"]) == 2
     assert "corrupt" in capsys.readouterr().err
     with open(os.path.join(cfg.out, "trainer_state.json"), "w") as f:
-        f.write('{"format": "smog_planner.train.Trai')  # truncated
+        f.write('{"format": "smog_planner.learning.train.Trai')  # truncated
     with pytest.raises(CheckpointError, match="corrupt"):
         train(cfg, resume=True, log=lambda s: None)
 

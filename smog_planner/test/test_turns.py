@@ -4,8 +4,8 @@ import numpy as np
 
 from smog_common.grid import Grid
 from smog_common.state_gate import StateIn
-from smog_planner.features import CellFeatures
-from smog_planner.team_view import view_from_state, view_observations
+from smog_planner.planners.features import CellFeatures
+from smog_planner.planners.team_view import view_from_state, view_observations
 from smog_planner.turns import SlotPairing, TurnTaking
 
 GRID = Grid(3, 3, 50.0)

@@ -1,7 +1,7 @@
 """What the experiments fly: the missions (Setting), how big a run is (Preset), the methods
 and the command table.
 
-Its own module because experiments.py (which runs the jobs) and experiments_report.py
+Its own module because run.py (which runs the jobs) and report.py
 (which writes them up) both read it: the runner imports the report, never the other way.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from smog_common.grid import Grid
 from smog_common.mission import MissionConfig
 
-from .train_config import CELLS_C51
+from ..learning.train_config import CELLS_C51
 
 NOISE_PPM = 1.0
 _M = MissionConfig()
@@ -21,8 +21,8 @@ _GRID_FIELDS = ('grid_width', 'grid_height', 'resolution')
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
 REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
 #: the committed DA-IQL-Cells checkpoint (train_config preset 'cells'), method 'shipped'
-SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(__file__))),
-                       'checkpoints', 'da-iql-cells-3x2000.pt')
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.realpath(__file__))))
+SHIPPED = os.path.join(_PACKAGE_ROOT, 'checkpoints', 'da-iql-cells-3x2000.pt')
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,11 @@
 """Offline trainer of the independent C51 learners (paper III.C, V.A, Table I).
 
-    python -m smog_planner.train_cli --preset quick --out runs/quick      # seconds, for CI
-    python -m smog_planner.train_cli --preset paper --out runs/paper      # Table I, 1e5 steps
-    python -m smog_planner.train_cli --preset paper --out runs/paper --resume --steps 200000
-    python -m smog_planner.train_cli --preset paper --out runs/a07 --alpha 0.7 --scheme equal_split
+    python -m smog_planner.learning.train_cli --preset quick --out runs/quick  # seconds, for CI
+    python -m smog_planner.learning.train_cli --preset paper --out runs/paper  # Table I, 1e5 steps
+    python -m smog_planner.learning.train_cli --preset paper --out runs/paper --resume \
+        --steps 200000
+    python -m smog_planner.learning.train_cli --preset paper --out runs/a07 --alpha 0.7 \
+        --scheme equal_split
 
 Read top to bottom like a CleanRL script: the env as N rows (`TeamRows`), evaluation, the
 session's `Setup`, then `Trainer` (`fresh` / `resume`, `step`, `evaluate`, `save`, `run`)
@@ -101,16 +103,16 @@ import torch
 from smog_drone_sim.family import episode_plumes, family_plume, family_seeds
 from smog_drone_sim.scenario import mission_background, scenario_from
 
+from ..env import SmogParallelEnv
+from ..observation import obs_dim
+from ..planners.features import N_FEATURES, CellFeatures, act_in_turn
+from ..planners.policies import LearnedPolicy
+from ..planners.team_view import view_from_env
 from .c51 import BatchedC51
 from .c51_config import C51Config
 from .checkpoint import CheckpointError, write_atomic
-from .env import SmogParallelEnv
 from .evaluation import evaluate, team_baselines
-from .features import N_FEATURES, CellFeatures, act_in_turn
 from .learner import Learner, agent_streams
-from .observation import obs_dim
-from .policies import LearnedPolicy
-from .team_view import view_from_env
 from .train_config import (
     TRAIN_PRESETS,
     TrainConfig,
@@ -503,6 +505,6 @@ def train(cfg: TrainConfig, resume: bool = False, overwrite: bool = False,
     return trainer.run(should_stop)
 
 
-if __name__ == "__main__":  # python -m smog_planner.train
+if __name__ == "__main__":  # python -m smog_planner.learning.train
     from .train_cli import main
     sys.exit(main())

@@ -60,9 +60,10 @@ from smog_common.mission import MissionConfig, grid_size
 from smog_drone_sim.family import family_plume, family_seeds
 from smog_drone_sim.plume import fft07_surrogate
 
+from ..env import SmogParallelEnv
+from ..planners.policies import LearnedPolicy, make_policy, run_episode
 from . import sweep
-from .env import SmogParallelEnv
-from .experiments_config import (
+from .config import (
     COMMANDS,
     EXPERIMENT_PRESETS,
     LEARNED,
@@ -75,8 +76,7 @@ from .experiments_config import (
     seeds_of,
     settings_of,
 )
-from .experiments_report import write_experiment_report
-from .policies import LearnedPolicy, make_policy, run_episode
+from .report import write_experiment_report
 
 EVAL_SEED0 = 10_000   # evaluation blocks reset from here on: start cells training never draws
 
@@ -121,7 +121,7 @@ def run_job(job: sweep.Job) -> dict[str, Any]:
         net, out['training'] = _train(job, setting, LEARNED[job.method])
         policy = LearnedPolicy(net)
     elif job.method == 'shipped':
-        from .c51 import BatchedC51
+        from ..learning.c51 import BatchedC51
         net = BatchedC51.load(p['checkpoint'])
         net.fit_grid(setting.mission().grid, p['checkpoint'])   # a cell-feature one flies any
         policy = LearnedPolicy(net)
@@ -137,10 +137,10 @@ def run_job(job: sweep.Job) -> dict[str, Any]:
 def _train(job: sweep.Job, setting: Setting, method: Learned):
     from torch.utils.tensorboard import SummaryWriter
 
-    from .c51 import BatchedC51
-    from .train import train
-    from .train_config import TrainConfig
-    from .train_files import read_metrics
+    from ..learning.c51 import BatchedC51
+    from ..learning.train import train
+    from ..learning.train_config import TrainConfig
+    from ..learning.train_files import read_metrics
 
     p = job.params
     run_dir = os.path.join(p['out'], 'runs', job.key)

@@ -21,12 +21,12 @@ from torch.utils.tensorboard import SummaryWriter
 
 from smog_common.grid import Grid
 
+from ..observation import obs_dim
+from ..params import PolicyParams
+from ..planners.features import N_FEATURES, CellFeatures
 from .c51_config import C51Config
-from .features import N_FEATURES, CellFeatures
 from .learner import Learner
-from .observation import obs_dim
 from .online import OnlineLearner, resume
-from .params import PolicyParams
 from .train_config import TrainConfig, c51_config, mean_sigma_b, preset
 
 

@@ -149,7 +149,7 @@ def _paper() -> TrainConfig:
 #: action's features (features.py) instead of the paper's map input; Adam at 2.5e-4 with
 #: epsilon decaying 1 -> 0.05 over the first 1e4 steps (the paper: 1e-5, constant 0.1), a
 #: target refreshed every 250 updates (the paper: 3), batch 64 and a 2e4 buffer (an
-#: observation is 101 x 13 values).  experiments.py measures each choice (`ablations`).
+#: observation is 101 x 13 values).  experiments/run.py measures each choice (`ablations`).
 CELLS_C51 = dict(cell_features=13, hidden=(64, 64), lr=2.5e-4, batch_size=64,
                  buffer_capacity=20_000, learning_starts=1000, epsilon_start=1.0,
                  epsilon_end=0.05, epsilon_decay_steps=10_000, target_update_period=250)

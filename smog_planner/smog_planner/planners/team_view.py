@@ -13,7 +13,7 @@ import numpy as np
 from smog_common.grid import Grid
 from smog_drone_sim.kinematics import Fleet
 
-from .observation import encode_observations, encode_state
+from ..observation import encode_observations, encode_state
 
 __all__ = ['TeamView', 'view_from_state', 'view_observations', 'view_from_env', 'Policy']
 

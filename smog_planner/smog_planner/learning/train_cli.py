@@ -1,6 +1,6 @@
 """Command line of the offline trainer (train.py; its plots: train_plots.py).
 
-    python -m smog_planner.train_cli --preset quick --out runs/quick    # or: make train ARGS=...
+  python -m smog_planner.learning.train_cli --preset quick --out runs/quick  # make train ARGS=...
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ __all__ = ["main"]
 
 # ============================================================================ CLI
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m smog_planner.train_cli", description=(
+    p = argparse.ArgumentParser(prog="python -m smog_planner.learning.train_cli", description=(
         "Train the independent C51 drone policies offline (paper III.C / Table I)."))
     p.add_argument("--preset", choices=sorted(TRAIN_PRESETS), default=None,
                    help="labelled configuration (default: paper; with --resume: the checkpoint's)")

@@ -30,9 +30,9 @@ import numpy as np
 
 from smog_common.grid import Grid
 
+from ..params import MODE_PARAMS
 from .features import act_in_turn, features_for
 from .greedy import GreedyVariance, GreedyVariancePerMetre
-from .params import MODE_PARAMS
 from .rollout import RolloutVariance
 from .team_view import Policy, TeamView, view_from_env, view_from_state, view_observations
 
@@ -179,7 +179,7 @@ class Lawnmower(Policy):
 
 # -------------------------------------------------------------------------------- learned
 class LearnedPolicy(Policy):
-    """The trained independent C51 learners (smog_planner.c51.BatchedC51), one per drone.
+    """The trained independent C51 learners (smog_planner.learning.c51.BatchedC51), one per drone.
 
     Observations are encoded exactly as the env encodes them (observation.encode_state with
     positions = cell centres), or, for learners with cell features (C51Config.cell_features),
@@ -245,10 +245,10 @@ def make_policy(name: str, **kwargs) -> Policy:
             raise ValueError("policy 'greedy' (learned C51) needs checkpoint=<path>")
         device, n_drones = kw.pop('device', 'cpu'), kw.pop('n_drones', 0)
         if os.path.isdir(path):  # an online training run: its drones' newest checkpoints
-            from .online import team_net
+            from ..learning.online import team_net
             learner = team_net(path)
         else:
-            from .c51 import BatchedC51  # torch only when a learned policy is asked for
+            from ..learning.c51 import BatchedC51  # torch only when a learned policy is asked for
             learner = BatchedC51.load(path, device)
         if n_drones and learner.n_agents != n_drones:
             raise ValueError(f'checkpoint {path} holds a team of {learner.n_agents} drone(s) '

@@ -13,7 +13,7 @@ from smog_common.atomic import write_atomic
 from smog_drone_sim.background import PAPER_INITIAL_MAE
 
 from . import sweep
-from .experiments_config import (
+from .config import (
     COMMANDS,
     REFERENCE,
     Preset,

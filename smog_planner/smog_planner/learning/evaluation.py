@@ -8,9 +8,9 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .env import SmogParallelEnv
-from .greedy import GreedyVariance, GreedyVariancePerMetre
-from .policies import Lawnmower, RandomNavigation, run_episode
+from ..env import SmogParallelEnv
+from ..planners.greedy import GreedyVariance, GreedyVariancePerMetre
+from ..planners.policies import Lawnmower, RandomNavigation, run_episode
 from .train_config import TrainConfig
 
 
