@@ -14,7 +14,7 @@ cells and q = diag(C[:, o] A^-1 C[o, :]) (variance = sigma^2 (1 - q)). A slot's 
       q += colsum((L22^-1 (C[new, :] - Y^T C[o, :]))^2),   Y = L^-T L21 = A^-1 C[o, new]
   (the new cells' posterior covariance columns: the Kalman update of a block of cells).
 
-w, G, Y and the counterfactuals share one C[:, o] pass (blue._sweep: one FFT per column on a
+w, G, Y and the counterfactuals share one C[:, o] pass (correlation._sweep: one FFT per column on a
 grid), so a slot with m readings costs O(k^2 m) for the factor and O(n log n) per column
 (at most m + 1) instead of the re-solve's O(k^3 + n k^2); memory O(k^2 + n m), never n x n.
 Where the batch would raise the jitter (a block not numerically positive definite) the slot

@@ -24,7 +24,7 @@ r and d are kept for every cell, updated per reading (Pn' = Pn - u u^T):
     Pn (s u) = C (s u) - U^T b,   b = U (s u) = (B[:, c] - G a) / p,
 
 with B (m x n) the rows' convolutions C (s u_l) and G = U S U^T (m x m). On a grid C is
-translation invariant, so C (s u) is one FFT convolution (blue._GridCorr), and r before
+translation invariant, so C (s u) is one FFT convolution (correlation._GridCorr), and r before
 any reading, (C o C) s, one with exp(-2 delta d).
 
 At a read cell that update loses everything: there Pn[:, c] is O(e) (1e-10 when v0 = 0)
