@@ -1,12 +1,14 @@
 """20 consecutive episodes, 3 drones and 8 drones: no node's memory grows.
 
 Each node process's resident set (VmRSS of /proc/<pid>/status; pids from Mission.children())
-is sampled every 50 ms while the mission flies; an episode's figure is the largest sample
-taken while it ran. A node leaks if the median over episodes 16-20 exceeds the median over
-episodes 2-5 (1-based) by more than the tolerance and keeps growing: each half of that
-growth (to the median of episodes 9-12, and from it) is over half the tolerance. A leak grows
-in both; a one-off step does not (seen on a loaded machine: one drone's RSS stepped 1.1 MiB
-between two episodes and stayed flat, +626 KiB between the windows).
+is sampled at every new global state the observer receives; an episode's figure is the
+largest sample taken at its states. Sampling follows the mission's progress, not a clock: a
+50 ms sampling thread missed whole 8-drone episodes beside a CPU-bound process. A node leaks
+if the median over episodes 16-20 exceeds the median over episodes 2-5 (1-based) by more than
+the tolerance and keeps growing: each half of that growth (to the median of episodes 9-12,
+and from it) is over half the tolerance. A leak grows in both; a one-off step does not (seen
+on a loaded machine: one drone's RSS stepped 1.1 MiB between two episodes and stayed flat,
++626 KiB between the windows).
 
 Tolerance, from measurement (this machine, 2 cores, Python 3.11, Fast DDS; budget 600 m, about
 8 slots per episode; SMOG_MEMORY_PRINT=1 prints every node's per-episode figures): on the tree
@@ -23,8 +25,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import threading
-import time
 
 import pytest
 from mission_harness import Mission, Observer
@@ -63,46 +63,40 @@ def _name(pid):
     return exe
 
 
-class Sampler:
-    def __init__(self, observer, pids):
-        self.observer, self.pids = observer, pids
-        self.samples = {p: {} for p in pids}   # pid -> episode -> max RSS KiB
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.run, daemon=True)
-        self.thread.start()
+class Sampler(Observer):
+    """The mission's observer, taking each watched node's RSS at every new global state."""
 
-    def run(self):
-        while not self.stop.is_set():
-            states = self.observer.get('/smog/global_state')
-            if states:
-                e = states[-1].episode
-                for p in self.pids:
-                    rss = _rss_kib(p)
-                    if rss is not None:
-                        self.samples[p][e] = max(self.samples[p].get(e, 0), rss)
-            time.sleep(0.05)
+    def __init__(self, n_drones):
+        self.pids, self.samples = [], {}   # pid -> episode -> max RSS KiB
+        super().__init__(n_drones)
 
-    def close(self):
-        self.stop.set()
-        self.thread.join(5)
+    def watch(self, pids):
+        self.samples = {p: {} for p in pids}
+        self.pids = list(pids)
+
+    def _add(self, topic, msg):
+        super()._add(topic, msg)
+        if topic == '/smog/global_state':
+            for p in self.pids:
+                rss = _rss_kib(p)
+                if rss is not None:
+                    per = self.samples[p]
+                    per[msg.episode] = max(per.get(msg.episode, 0), rss)
 
 
 @pytest.mark.parametrize('n_drones', [3, 8])
 def test_no_node_grows_over_20_episodes(n_drones):
-    observer = Observer(n_drones)
+    observer = sampler = Sampler(n_drones)
     mission = Mission(n_drones=n_drones, episodes=EPISODES, seed=4, budget=600.0,
                       time_scale=0.0)
-    sampler = None
     try:
         observer.wait_for(lambda o: o.get('/smog/global_state'), 120, 'the first state')
         pids = mission.children()
         assert len(pids) == 2 + 2 * n_drones, pids
         names = {p: _name(p) for p in pids}
-        sampler = Sampler(observer, pids)
+        sampler.watch(pids)
         rc = mission.wait(600)
     finally:
-        if sampler is not None:
-            sampler.close()
         mission.kill()
         observer.close()
     assert rc == 0, mission.tail(40)
