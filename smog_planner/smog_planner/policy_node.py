@@ -29,7 +29,8 @@ from smog_common.params import declare
 from smog_common.resend import Resender
 from smog_common.secure import Security
 from smog_common.spin import run
-from smog_common.state_gate import StateGate, StateIn
+from smog_common.state_form import StateIn
+from smog_common.state_gate import StateGate
 from smog_msgs.msg import (
     EpisodeStart,
     GlobalState,

@@ -7,7 +7,8 @@ import pytest
 
 from smog_common.convert import SLACK_BYTES
 from smog_common.grid import Grid
-from smog_common.state_gate import StateGate, StateIn
+from smog_common.state_form import StateIn
+from smog_common.state_gate import StateGate
 from smog_planner.planners.policies import make_policy
 from smog_planner.planners.team_view import view_from_state
 

@@ -3,7 +3,7 @@ start and reward; a cell-feature learner after its teammates' picks), without RO
 import numpy as np
 
 from smog_common.grid import Grid
-from smog_common.state_gate import StateIn
+from smog_common.state_form import StateIn
 from smog_planner.planners.features import CellFeatures
 from smog_planner.planners.team_view import view_from_state, view_observations
 from smog_planner.turns import SlotPairing, TurnTaking
