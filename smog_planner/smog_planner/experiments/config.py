@@ -64,6 +64,20 @@ LEARNED = {
     'PaperNet-tuned': Learned('difference_bounded', 'paper_net', reward_norm=True),
 }
 PAPER_METHODS = ('DA-IQL-Diff', 'DA-IQL-Equal', 'GT-IQL-Diff', 'GT-IQL-Equal')
+#: the paper's Table II: final MAE(x_a) in ppm, mean +- its 95 % half-width, per alpha
+#: (3 drones, 2000 m, 5 runs of 1e5 steps), beside our rows in `table` and `protocol`
+PAPER_TABLE_II = {
+    'DA-IQL-Diff': {0.1: (0.119, 0.047), 0.3: (0.139, 0.020), 0.5: (0.522, 0.495),
+                    0.7: (0.615, 0.236)},
+    'DA-IQL-Equal': {0.1: (0.193, 0.127), 0.3: (0.291, 0.187), 0.5: (0.987, 0.927),
+                     0.7: (1.166, 0.120)},
+    'GT-IQL-Diff': {0.1: (0.079, 0.032), 0.3: (0.132, 0.023), 0.5: (0.452, 0.177),
+                    0.7: (0.484, 0.163)},
+    'GT-IQL-Equal': {0.1: (0.083, 0.030), 0.3: (0.135, 0.007), 0.5: (0.558, 0.139),
+                     0.7: (0.492, 0.287)},
+    'random': {0.1: (0.322, 0.105), 0.3: (1.283, 0.235), 0.5: (2.420, 1.195),
+               0.7: (5.945, 1.841)},
+}
 ABLATIONS = ('DA-IQL-Cells', 'Cells-literal-diff', 'Cells-no-norm', 'Cells-untrained',
              'PaperNet-tuned')
 
@@ -166,6 +180,10 @@ COMMANDS = {
     'planners': (_bench_settings, PLANNERS + ('rollout_variance',)),
     'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
+    # the paper's own protocol for its headline cell (Table II, alpha 0.3): with `--preset
+    # paper` 5 runs of 1e5 steps of the paper's C51, the same jobs as `table`'s there
+    'protocol': (lambda: [s for s in _table_settings() if s.alpha == 0.3],
+                 ('random', REFERENCE, 'DA-IQL-Diff')),
     'curves': (lambda: [Setting(f'curve-{n}x2000', n_drones=n) for n in (1, 2)],
                PAPER_METHODS),
     # the shipped checkpoint on the default mission and on the family with its fleet

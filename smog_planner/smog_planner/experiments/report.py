@@ -15,6 +15,7 @@ from smog_drone_sim.background import PAPER_INITIAL_MAE
 from . import sweep
 from .config import (
     COMMANDS,
+    PAPER_TABLE_II,
     REFERENCE,
     Preset,
     Setting,
@@ -23,6 +24,7 @@ from .config import (
     seeds_of,
 )
 
+PAPER_COMMANDS = ('table', 'protocol')   # their settings are the paper's Table II
 VALUES = ('ratio', 'mae_a', 'mae_b', 'decide_ms', 'vs_reference')
 
 
@@ -87,6 +89,17 @@ def _cell(s: dict, v: str, fmt: str) -> str:
     return f'{s[v + "_mean"]:{fmt}} [{s[v + "_lo"]:{fmt}}, {s[v + "_hi"]:{fmt}}]'
 
 
+def _paper_cell(method: str, alpha: float, value: str) -> str:
+    """The paper's Table II number (mean +- its 95 % half-width), in ppm or as a ratio to
+    its initial error."""
+    if alpha not in PAPER_TABLE_II[method]:
+        return '-'
+    mean, half = PAPER_TABLE_II[method][alpha]
+    if value == 'ratio':
+        mean, half = mean / PAPER_INITIAL_MAE[alpha], half / PAPER_INITIAL_MAE[alpha]
+    return f'{mean:.4f} +- {half:.4f}'
+
+
 def _order(names, wanted):
     return [m for m in wanted if m in names]
 
@@ -148,7 +161,7 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
                 md.append('| initial error MAE(x_b) | ' + ' | '.join(
                     _cell(by[(c.name, pset, methods[0])], 'mae_b', '.3f')
                     if (c.name, pset, methods[0]) in by else '' for c in cols) + ' |')
-                if command == 'table':
+                if command in PAPER_COMMANDS:
                     md.append('| initial error, paper Table II | ' + ' | '.join(
                         f'{PAPER_INITIAL_MAE.get(c.alpha, float("nan")):.3f}'
                         for c in cols) + ' |')
@@ -156,6 +169,9 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
                 md.append(f'| {m} | ' + ' | '.join(
                     _cell(by[(c.name, pset, m)], v, fmt) if (c.name, pset, m) in by else '-'
                     for c in cols) + ' |')
+                if command in PAPER_COMMANDS and m in PAPER_TABLE_II and v in ('mae_a', 'ratio'):
+                    md.append(f'| {m}, paper Table II | ' + ' | '.join(
+                        _paper_cell(m, c.alpha, v) for c in cols) + ' |')
             md.append('')
     if command == 'curves':
         files['curves_csv'] = os.path.join(out, 'curves.csv')
