@@ -116,12 +116,12 @@ class TurnTaking:
         if features is None:
             obs = view_observations(view)[i]
         else:
-            obs = features(view)[i]
+            obs = features(view, rows=(i,))[i]
             if view.active[i] and not s.done:
                 picks = self.picks_before(s, i)
                 if picks is None:
                     return False
-                act_obs = features(view, picks)[i] if len(picks) else obs
+                act_obs = features(view, picks, (i,))[i] if len(picks) else obs
         if reward is not None:
             reward /= self.learner.reward_scale(x_b)
         online = self.learner.online

@@ -315,6 +315,20 @@ def test_act_greedy_never_picks_illegal_and_matches_masked_argmax():
         assert (acts == q.argmax(1)).all()
 
 
+@pytest.mark.parametrize("cells", [0, 4])
+def test_q_values_of_some_rows_equal_those_rows_of_the_whole_team(cells):
+    # a drone choosing in turn computes its own row only: it must be bit for bit the team's
+    a = 6
+    d = a * cells if cells else D
+    m = BatchedC51(4, d, a, C51Config(cell_features=cells, hidden=(16, 8)), seed=5)
+    obs = np.random.default_rng(1).normal(size=(4, 7, d)).astype(np.float32)
+    whole = m.q_values(obs)
+    for rows in ([0], [2], [1, 3], [3, 0]):
+        np.testing.assert_array_equal(m.q_values(obs, rows=rows), whole[rows])
+    with pytest.raises(ValueError, match="online"):
+        m.q_values(obs, target=True, rows=[0])
+
+
 def test_act_explores_uniformly_over_legal_actions_only():
     m = BatchedC51(N, D, A, seed=2)
     masks = np.zeros((N, A), bool)

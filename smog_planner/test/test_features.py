@@ -102,6 +102,18 @@ def test_teammates_picks_count_as_read_and_as_where_they_will_be():
     np.testing.assert_array_equal(feats(view, [grid.n]), feats(view))
 
 
+def test_a_drones_row_alone_equals_its_row_among_all():
+    env, view = _view(steps=1)
+    m = env.config
+    feats = CellFeatures(m.alpha, m.delta, m.v0)
+    for picks in ([], [int(np.flatnonzero(view.action_mask[0, :-1])[0])]):
+        whole = feats(view, picks)
+        for i in range(view.n_drones):
+            alone = feats(view, picks, (i,))
+            np.testing.assert_array_equal(alone[i], whole[i])
+            assert not np.delete(alone, i, axis=0).any()
+
+
 def test_drones_act_in_turn_each_on_its_teammates_picks():
     from smog_planner.planners.features import act_in_turn
     env, view = _view(steps=1)

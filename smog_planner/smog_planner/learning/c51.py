@@ -171,17 +171,25 @@ class BatchedC51(StackedQNetworks):
 
     # ---------------------------------------------------------------- acting
     @torch.no_grad()
-    def q_values(self, obs, target: bool = False) -> np.ndarray:
+    def q_values(self, obs, target: bool = False, rows=None) -> np.ndarray:
         """Expected Q (sum_k z_k p_k) of every action.
 
         obs: (N, obs_dim) -> (N, A), or (N, B, obs_dim) -> (N, B, A).  float32 numpy.
+        rows: only these agents' (online networks; the result has len(rows) rows), each
+        exactly as in the whole team's: a drone choosing in turn needs its own only.
         """
         x = self._t(obs)
         single = x.dim() == 2
         if single:
             x = x.unsqueeze(1)
         self._check_obs(x)
-        logits = self._logits(self.target_params if target else self.params, x)  # (N, B, A, K)
+        params = self.target_params if target else self.params
+        if rows is not None:
+            if target:  # its folded output layer is one matrix for all agents
+                raise ValueError("q_values: rows are for the online networks only")
+            idx = torch.as_tensor(np.asarray(rows, np.int64), device=self.device)
+            x, params = x[idx], [p[idx] for p in params]
+        logits = self._logits(params, x)                                   # (N, B, A, K)
         q = self._expected(torch.softmax(logits, dim=-1))                         # (N, B, A)
         q = q.squeeze(1) if single else q
         return q.to(torch.float32).cpu().numpy()
@@ -219,10 +227,11 @@ class BatchedC51(StackedQNetworks):
         for j in np.flatnonzero(live):
             explore[j] = rngs[j].random() < epsilon
         actions = np.full(n, a - 1, np.int64)
-        greedy = live & ~explore
-        if greedy.any():
-            q = np.where(masks, self.q_values(obs), -np.inf)
-            actions[greedy] = np.argmax(q, axis=1)[greedy]
+        greedy = np.flatnonzero(live & ~explore)
+        if greedy.size:
+            q = np.where(masks[greedy], self.q_values(
+                obs, rows=greedy if greedy.size < n else None), -np.inf)
+            actions[greedy] = np.argmax(q, axis=1)
         else:
             x = np.asarray(obs)
             if x.shape != (n, self.obs_dim):

@@ -367,7 +367,7 @@ class Trainer:
         else:  # drones choose in turn, each from the features given its teammates' picks
             st.tally.epsilon = self.learner.epsilon()
             # before any pick they are the slot's features, which team.obs already holds
-            encode = lambda p: team.features(team.view, p) if len(p) else obs  # noqa: E731
+            encode = lambda p: team.features(team.view, p, (len(p),)) if len(p) else obs  # noqa: E731
             actions, seen = act_in_turn(self.learner.net, encode, mask, st.tally.epsilon,
                                         self.learner.explore_rngs, live)
             obs[live] = seen[live]

@@ -50,14 +50,17 @@ def _neighbourhood(grid: Grid) -> np.ndarray:
 
 
 class CellFeatures:
-    """features(view) -> (N, (n + 1) * N_FEATURES) float32 (module doc)."""
+    """features(view) -> (N, (n + 1) * N_FEATURES) float32 (module doc); with `rows`, only
+    those drones' rows are computed (the others are 0): a drone choosing in turn needs its
+    own, and a row does not depend on which others are computed with it."""
 
     def __init__(self, alpha: float, delta: float, v0: float = 0.0):
         self.greedy = GreedyVariance(alpha, delta, v0)
         self._near: dict = {}
 
-    def __call__(self, view: TeamView, picks=()) -> np.ndarray:
-        """picks: the actions of drones 0..len(picks)-1 this slot (cells; land = n)."""
+    def __call__(self, view: TeamView, picks=(), rows=None) -> np.ndarray:
+        """picks: the actions of drones 0..len(picks)-1 this slot (cells; land = n); rows:
+        the drones whose features are wanted (default: all)."""
         grid, n, N = view.grid, view.grid.n, view.n_drones
         if grid not in self._near:
             self._near = {grid: _neighbourhood(grid)}
@@ -77,12 +80,11 @@ class CellFeatures:
         sd = np.sqrt(var / max(float(var.max()), 1e-12))
         visits = np.minimum(np.bincount(np.concatenate([view.observed_cells, picked]).astype(
             np.int64), minlength=n), 3) / 3.0
-        d_all = grid.distances_from(view.cells).reshape(N, n)
         d_mate = grid.distances_from(where).reshape(N, n)
         out = np.zeros((N, n + 1, N_FEATURES), np.float32)
-        for i in range(N):
+        for i in range(N) if rows is None else rows:
             legal = view.action_mask[i, :n]
-            d, budget = d_all[i], float(view.budgets[i])
+            d, budget = grid.distances_from(view.cells[i]), float(view.budgets[i])
             others = [j for j in range(N) if j != i and view.active[j]]
             f = out[i, :n]
             f[:, 0] = rel(g, legal)
@@ -104,7 +106,8 @@ class CellFeatures:
 def act_in_turn(net, encode, masks, epsilon: float, rngs, live) -> tuple[np.ndarray, np.ndarray]:
     """The joint epsilon-greedy action of a cell-feature learner, drones choosing in drone
     order: drone j acts (BatchedC51.act, its row alone live, so it draws from rngs[j] exactly
-    what a joint act would) on encode(picks of drones 0..j-1) -> (N, obs_dim). Returns the
+    what a joint act would) on encode(picks of drones 0..j-1) -> (N, obs_dim), of which only
+    row j = len(picks) is read (CellFeatures' rows=(j,) computes just it). Returns the
     actions and, per drone, the observation it chose from (rows not live: land)."""
     n_rows = net.n_agents
     actions = np.full(n_rows, net.n_actions - 1, np.int64)

@@ -212,8 +212,8 @@ class LearnedPolicy(Policy):
         rngs = [np.random.default_rng([self.seed, view.episode, view.step, a])
                 for a in lr.agents]
         if self.features is not None:  # drones choose in turn (features.act_in_turn)
-            return act_in_turn(lr, lambda picks: self.features(view, picks), view.action_mask,
-                               self.epsilon, rngs, view.active)[0]
+            return act_in_turn(lr, lambda picks: self.features(view, picks, (len(picks),)),
+                               view.action_mask, self.epsilon, rngs, view.active)[0]
         return np.asarray(lr.act(self.observations(view), view.action_mask, self.epsilon, rngs,
                                  view.active), dtype=np.int64)
 
