@@ -194,7 +194,7 @@ class Verifier:
         if a.signer not in trust.keys:
             return Verdict('unauthenticated', f'signer {a.signer!r} is no identity of the '
                            'mission')
-        if not trust.may_speak(a.signer, topic):
+        if not trust.may_publish(a.signer, topic):
             return Verdict('unauthenticated', f'{a.signer} may not publish on {topic} '
                            f'(only {trust.allowed_publishers(topic)} may)')
         if not _verifies(trust.keys[a.signer], canonical(topic, msg), bytes(a.signature)):

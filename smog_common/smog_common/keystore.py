@@ -115,7 +115,7 @@ class Trust:
     topics: dict    # identity -> frozenset of the topics it may publish on
     path: str = ''
 
-    def may_speak(self, identity: str, topic: str) -> bool:
+    def may_publish(self, identity: str, topic: str) -> bool:
         return topic in self.topics.get(identity, ())
 
     def allowed_publishers(self, topic: str) -> list:

@@ -81,3 +81,15 @@ def decode(raw: bytes, kind):
         last = _decoded[kind] = (raw, deserialize_message(raw, kind))
     return last[1]
 
+
+def decode_within(raw: bytes, kind, limit: int, refusals, what: str, of: str):
+    """decode(raw, kind), or None once refused (refusals.refuse): more than `limit` bytes
+    (`of` says what the limit holds), or bytes that are not such a message."""
+    if len(raw) > limit:
+        return refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the {limit} of '
+                               f'{of}')
+    try:
+        return decode(raw, kind)
+    except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
+        return refusals.refuse('invalid', what, str(e))
+

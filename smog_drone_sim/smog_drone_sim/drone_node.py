@@ -79,16 +79,10 @@ class DroneNode(Node):
                                            self.on_state, qos.EVENTS, raw=True)
 
     def on_state(self, raw: bytes):
-        limit = max_message_bytes(self.core.grid.n, 2)
-        if len(raw) > limit:
-            return self.refusals.refuse('oversize', 'global state', f'{len(raw)} bytes, more '
-                                        f'than the {limit} of this grid\'s maps')
-        try:
-            m = qos.decode(raw, GlobalState)
-        except RuntimeError as e:  # rclpy's RMWError: bytes that are not a GlobalState
-            return self.refusals.refuse('invalid', 'global state', str(e))
+        m = qos.decode_within(raw, GlobalState, max_message_bytes(self.core.grid.n, 2),
+                              self.refusals, 'global state', "this grid's maps")
         # Only a state ahead of the drone is any use to it: the rest is not even checked.
-        if self.core.behind(m.episode, m.step):
+        if m is not None and self.core.behind(m.episode, m.step):
             self.security.take(topics.GLOBAL_STATE, m, 'global state', self.take_state)
 
     def take_state(self, m: GlobalState):

@@ -103,16 +103,10 @@ class PolicyNode(Node):
         """handle(the message of `raw` bytes from `topic`) (maps: how many maps it carries),
         unless it is refused: too big, not such a message, or not proven to come from its
         sender."""
-        limit = self.gate.max_bytes(maps)
-        if len(raw) > limit:
-            return self.refusals.refuse('oversize', what, f'{len(raw)} bytes, more than the '
-                                        f'{limit} of {maps} map(s) of {self.gate.max_cells_now} '
-                                        'cells')
-        try:
-            msg = qos.decode(raw, kind)
-        except RuntimeError as e:  # rclpy's RMWError: bytes that are not such a message
-            return self.refusals.refuse('invalid', what, str(e))
-        self.security.take(topic, msg, what, handle)
+        msg = qos.decode_within(raw, kind, self.gate.max_bytes(maps), self.refusals, what,
+                                f'{maps} map(s) of {self.gate.max_cells_now} cells')
+        if msg is not None:
+            self.security.take(topic, msg, what, handle)
 
     def on_background(self, raw: bytes):
         self._read(raw, PollutionMap, topics.BACKGROUND, 1, 'background map',
