@@ -230,7 +230,7 @@ def fly_benchmark_mission(arguments: Mapping[str, object], *, timeout: float, wh
     watchdog's progress too (no new state for stall_s s ends the mission); without, only
     `timeout` applies. A mission that fails, stalls or runs past `timeout` ends the script
     (SystemExit) with the reason and the tail of its output, `what` naming it."""
-    node = ex = progress = None
+    node = ex = spin = progress = None
     if observe:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -244,7 +244,8 @@ def fly_benchmark_mission(arguments: Mapping[str, object], *, timeout: float, wh
             node.create_subscription(msg_type, topic, callback, OBSERVER)
         ex = SingleThreadedExecutor()
         ex.add_node(node)
-        threading.Thread(target=ex.spin, daemon=True).start()
+        spin = threading.Thread(target=ex.spin, daemon=True)
+        spin.start()
     t0 = time.perf_counter()
     runner = MissionRunner(arguments)
     try:
@@ -258,6 +259,9 @@ def fly_benchmark_mission(arguments: Mapping[str, object], *, timeout: float, wh
     if node is not None:
         time.sleep(0.5)   # the last messages still in flight
         ex.shutdown()
+        # Joined before the node goes: a spin thread still inside rcl when the interpreter
+        # exits aborts the process ("terminate called without an active exception").
+        spin.join(timeout=5.0)
         node.destroy_node()
     if rc != 0:
         failed = ''.join(f'\n  {name} failed to start: {why}' for name, why in runner.failures())
