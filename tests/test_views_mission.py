@@ -2,6 +2,7 @@
 /smog/view/* is the smog messages' content (each map scaled to 0..100, the drones where the
 global state of the same stamp puts them, the tracks through the observations), a viewer that
 comes late is sent the current views at once, and views:=false leaves the node out."""
+import os
 import re
 import subprocess
 import sys
@@ -202,10 +203,11 @@ def test_a_late_viewer_is_sent_the_current_views(observer):
     assert len(spheres) == N and all(_key(m.header.stamp) == stamp for m in spheres)
 
 
-def test_views_false_leaves_the_node_out():
+def test_views_false_leaves_the_node_out(tmp_path):
     def nodes(*args):
         out = subprocess.run([sys.executable, '-m', 'smog_bringup.launch_main', '--dry-run',
-                              *args], capture_output=True, text=True, check=True).stdout
+                              *args], capture_output=True, text=True, check=True,
+                             env={**os.environ, 'SMOG_LAUNCH_PARAMS_DIR': str(tmp_path)}).stdout
         return re.findall(r'^\[(\w+)-\d+\]', out, flags=re.M)
     assert nodes().count('views') == 1
     assert 'views' not in nodes('views:=false')

@@ -132,8 +132,10 @@ def main(argv=None) -> int:
             print(description.format_arguments())
             return 0
         if options.dry_run:
-            # The params files stay, so that the printed command lines can be run by hand.
-            print(launcher.format_specs(description.resolve(arguments)))
+            # The params files stay, so that the printed command lines can be run by hand: in
+            # one folder ($SMOG_LAUNCH_PARAMS_DIR, or a new one), not a file each in /tmp.
+            kept = os.environ.get(PARAMS_DIR_ENV) or tempfile.mkdtemp(prefix='smog_launch_')
+            print(launcher.format_specs(description.resolve(arguments, params_dir=kept)))
             return 0
     except launcher.LaunchError as exc:
         print(f'{ERROR}{exc}', file=sys.stderr)

@@ -348,7 +348,8 @@ def test_unknown_arguments_list_the_valid_ones(prefix, launch_file):
     assert (spec.sigterm_timeout, spec.sigkill_timeout) == (0.5, 5.0)
 
 
-def test_cli_show_args_and_dry_run(prefix, launch_file, capsys):
+def test_cli_show_args_and_dry_run(prefix, launch_file, capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv('SMOG_LAUNCH_PARAMS_DIR', str(tmp_path))   # the files --dry-run keeps
     path = launch_file(ARGS_FILE)
     assert launch_main.main([path, '--show-args']) == 0
     assert capsys.readouterr().out.startswith(
