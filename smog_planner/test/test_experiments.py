@@ -13,7 +13,7 @@ from smog_planner.experiments.sweep import Job
 MICRO = C.Preset('micro', seeds=1, claim_seeds=2, steps=40, cells_steps=30, eval_episodes=2,
                  eval_every=20,
                  c51=dict(batch_size=8, buffer_capacity=200, learning_starts=20),
-                 bench_episodes=3)
+                 bench_episodes=3, distill_episodes=3)
 
 
 def _rows(path):

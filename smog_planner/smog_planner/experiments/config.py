@@ -78,6 +78,30 @@ PAPER_TABLE_II = {
     'random': {0.1: (0.322, 0.105), 0.3: (1.283, 0.235), 0.5: (2.420, 1.195),
                0.7: (5.945, 1.841)},
 }
+
+
+@dataclass(frozen=True)
+class Distilled:
+    """A method distilled from rollout_variance into a cell-feature C51 (learning/distill.py):
+    preset.distill_episodes episodes in all, split evenly over the teacher's iteration and
+    `dagger` student iterations (0: behaviour cloning on the teacher's states only), with
+    the teacher's 'soft' or 'onehot' target, `epochs` over the aggregate per iteration."""
+
+    dagger: int = 9
+    target: str = 'soft'
+    epochs: int = 6
+
+    def overrides(self, preset: Preset) -> dict:
+        return dict(episodes=max(preset.distill_episodes // (self.dagger + 1), 1),
+                    dagger=self.dagger, target=self.target, epochs=self.epochs)
+
+
+DISTILLED = {
+    'DA-IQL-Distill': Distilled(),
+    # about as many gradient steps as DAgger's 10 iterations over a growing aggregate
+    'Distill-BC': Distilled(dagger=0, epochs=30),
+    'Distill-onehot': Distilled(target='onehot'),
+}
 ABLATIONS = ('DA-IQL-Cells', 'Cells-literal-diff', 'Cells-no-norm', 'Cells-untrained',
              'PaperNet-tuned')
 
@@ -120,7 +144,8 @@ class Preset:
     steps, 5 runs, Table I C51). seeds: replicates, claim_seeds: of the commands behind the
     improved learner's claim (hard, ablations); steps: training steps of the paper's
     learners; cells_steps: of DA-IQL-Cells and its ablations, which converge in about 1e4;
-    bench_episodes: evaluation episodes per seed of BENCH_COMMANDS (paired over 100+)."""
+    bench_episodes: evaluation episodes per seed of BENCH_COMMANDS (paired over 100+);
+    distill_episodes: episodes a distilled method flies in all (teacher and student)."""
 
     name: str
     seeds: int
@@ -131,6 +156,7 @@ class Preset:
     eval_every: int             # curves only
     c51: dict
     bench_episodes: int
+    distill_episodes: int = 600
 
     def replace(self, **changes) -> Preset:
         return dataclasses.replace(self, **changes)
@@ -140,12 +166,14 @@ EXPERIMENT_PRESETS = {
     'quick': Preset('quick', seeds=2, claim_seeds=3, steps=1500, cells_steps=6000,
                     eval_episodes=8, eval_every=250,
                     c51=dict(batch_size=64, buffer_capacity=20_000, learning_starts=500,
-                             lr=1e-4), bench_episodes=60),
+                             lr=1e-4), bench_episodes=60,
+                    distill_episodes=600),
     'paper': Preset('paper', seeds=5, claim_seeds=5, steps=100_000, cells_steps=30_000,
-                    eval_episodes=10, eval_every=1000, c51={}, bench_episodes=100),
+                    eval_episodes=10, eval_every=1000, c51={}, bench_episodes=100,
+                    distill_episodes=3000),
 }
 CLAIM_COMMANDS = ('hard', 'ablations')
-BENCH_COMMANDS = ('planners',)
+BENCH_COMMANDS = ('planners', 'distill')
 
 
 def _table_settings() -> list[Setting]:
@@ -177,7 +205,12 @@ COMMANDS = {
                                                            'DA-IQL-Cells')),
     'budgets': (_budget_settings, PLANNERS + PAPER_METHODS),
     'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
-    'planners': (_bench_settings, PLANNERS + ('rollout_variance',)),
+    'planners': (_bench_settings, PLANNERS + ('rollout_variance', 'DA-IQL-Distill')),
+    # the distillation's choices: DAgger vs behaviour cloning, soft vs one-hot targets, on
+    # the tight budgets of both plume kinds
+    'distill': (lambda: [s for s in _bench_settings() if s.name in ('hard-3x500-noise',
+                                                                     'paper-3x500')],
+                (REFERENCE, 'rollout_variance') + tuple(DISTILLED)),
     'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
     # the paper's own protocol for its headline cell (Table II, alpha 0.3): with `--preset

@@ -9,6 +9,8 @@
     python -m smog_planner.experiments planners --preset quick  # the planners, paired, on
                                                   # missions that do not saturate
     python -m smog_planner.experiments shipped --preset quick  # the committed checkpoint
+    python -m smog_planner.experiments distill --preset quick  # the rollout distilled:
+                                                  # DAgger vs cloning, soft vs one-hot
     ... --preset paper (the paper's protocol: 1e5 steps, 5 runs)   --out DIR
     ... --workers N (local processes)  |  --ray ADDRESS (a Ray cluster; 'local' starts one)
     ... --grid 50x40 --resolution 25  (every setting on that grid: its name ends in
@@ -44,7 +46,10 @@ The protocol, where the paper leaves it open:
   bounded reading of eq. 6 (credit.difference_contributions), and the improved learner
   DA-IQL-Cells (features.py, train_config.CELLS_C51) with its ablations (`ablations`):
   the literal eq. 6, no reward normalisation, no training (the initial network on the
-  features), and the paper's network and input with the improved schedule.
+  features), and the paper's network and input with the improved schedule; DA-IQL-Distill,
+  that network distilled from rollout_variance with DAgger (learning/distill.py,
+  preset.distill_episodes episodes on the training plumes, reset seeds of their own), and
+  its variants (`distill`): behaviour cloning alone, one-hot targets.
 """
 from __future__ import annotations
 
@@ -65,6 +70,7 @@ from ..planners.policies import LearnedPolicy, make_policy, run_episode
 from . import sweep
 from .config import (
     COMMANDS,
+    DISTILLED,
     EXPERIMENT_PRESETS,
     LEARNED,
     SHIPPED,
@@ -120,6 +126,9 @@ def run_job(job: sweep.Job) -> dict[str, Any]:
     if job.method in LEARNED:
         net, out['training'] = _train(job, setting, LEARNED[job.method])
         policy = LearnedPolicy(net)
+    elif job.method in DISTILLED:
+        net, out['training'] = _distil(job, setting)
+        policy = LearnedPolicy(net)
     elif job.method == 'shipped':
         from ..learning.c51 import BatchedC51
         net = BatchedC51.load(p['checkpoint'])
@@ -173,6 +182,23 @@ def _train(job: sweep.Job, setting: Setting, method: Learned):
              'curve': curve})
 
 
+def _distil(job: sweep.Job, setting: Setting):
+    from ..learning.distill import DistillConfig, distil
+
+    run_dir = os.path.join(job.params['out'], 'runs', job.key)
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, 'distill.log'), 'w') as logf:
+        def log(s):
+            logf.write(s + '\n')
+            logf.flush()
+        # the cell learner's reward scheme: what a DA fine-tune from the checkpoint trains on
+        net, summary = distil(setting.mission(LEARNED['DA-IQL-Cells'].scheme),
+                              'plume:train' if setting.plumes == 'family' else '',
+                              DistillConfig(**job.params['distill']), job.seed, log)
+    net.save(os.path.join(run_dir, 'checkpoint.pt'))
+    return net, summary
+
+
 # ------------------------------------------------------------------------------ a command
 def jobs_for(command: str, preset: Preset, out: str, grid: Grid | None = None
              ) -> list[sweep.Job]:
@@ -189,6 +215,8 @@ def jobs_for(command: str, preset: Preset, out: str, grid: Grid | None = None
                               preset=preset.name,
                               out=os.path.abspath(out), train_eval_episodes=preset.eval_episodes,
                               eval_every=preset.eval_every if command == 'curves' else 0)
+            if m in DISTILLED:
+                params.update(distill=DISTILLED[m].overrides(preset), out=os.path.abspath(out))
             for seed in range(seeds_of(command, preset)):
                 jobs.append(sweep.Job(m, s.name, seed, params))
     return jobs

@@ -149,10 +149,20 @@ class RolloutVariance(GreedyVariancePerMetre):
         return (s2 @ (Pn * Pn)) / (np.clip(np.diag(Pn), 0.0, None) + noise)
 
     def joint_actions(self, view: TeamView) -> np.ndarray:
+        return self.in_turn(view)[0]
+
+    def in_turn(self, view: TeamView, picks=None) -> tuple[np.ndarray, list]:
+        """(actions (N,), [(drone, candidates, values)]): the joint action and, for each drone
+        that moves, in drone order, its candidate cells (the base policy's order) and the total
+        variance left by each one's future (`_values`; one candidate: [0], not simulated).
+        picks: (N,) actions to take instead of the argmin (e.g. a student's), so that drone
+        j's candidates are valued after drones 0..j-1 took picks[:j] (a drone with no legal
+        cell lands whatever its pick; one picked to land is landed for the futures after)."""
         grid, n, N = view.grid, view.grid.n, view.n_drones
         out = np.full(N, n, dtype=np.int64)
+        scored: list = []
         if not view.action_mask[:, :n].any():
-            return out
+            return out, scored
         Pn, sigma, jit = self._posterior(view)
         s2, noise = sigma ** 2, self._noise(sigma, jit)
         dist = grid.distances_from(np.arange(n)).reshape(n, n)
@@ -163,14 +173,19 @@ class RolloutVariance(GreedyVariancePerMetre):
             score = np.where(view.action_mask[i, :n], self._score(view, i, gain), -np.inf)
             order = np.argsort(-score, kind='stable')[:int(np.isfinite(score).sum())]
             cand = order[:self.candidates] if self.candidates else order
-            c = int(cand[0]) if cand.size == 1 else int(cand[np.argmin(self._values(
-                Pn, s2, noise, dist, grid.resolution, cand, i, cells, budgets, landed))])
+            values = np.zeros(1) if cand.size == 1 else self._values(
+                Pn, s2, noise, dist, grid.resolution, cand, i, cells, budgets, landed)
+            scored.append((int(i), cand, values))
+            c = int(cand[np.argmin(values)]) if picks is None else int(picks[i])
             out[i] = c
+            if c == n:
+                landed[i] = True
+                continue
             budgets[i] = max(budgets[i] - dist[cells[i], c], 0.0)
             cells[i] = c
             col = Pn[:, c].copy()
             Pn -= np.outer(col, col) / (max(col[c], 0.0) + noise[c])
-        return out
+        return out, scored
 
     def _values(self, P, s2, noise, dist, res, cand, i, cells, budgets, landed):
         """(B,) total variance left by each candidate's future. cells/budgets: the team after
