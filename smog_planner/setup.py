@@ -10,6 +10,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/checkpoints', ['checkpoints/da-iql-cells-3x2000.pt',
+                                                    'checkpoints/da-iql-distill-3x500.pt',
                                                     'checkpoints/README.md']),
     ],
     install_requires=['setuptools'],

@@ -54,16 +54,22 @@ def checkpoint(tmp_path_factory):
 
 SHIPPED = os.path.join(os.path.dirname(__file__), '..', 'smog_planner', 'checkpoints',
                        'da-iql-cells-3x2000.pt')
+DISTILLED = os.path.join(os.path.dirname(SHIPPED), 'da-iql-distill-3x500.pt')
 
 
 @pytest.mark.parametrize('mode', ['random', 'greedy_variance', 'greedy_variance_per_m',
-                                  'rollout_variance', 'greedy', 'greedy-shipped'])
+                                  'rollout_variance', 'greedy', 'greedy-shipped',
+                                  'greedy-distilled'])
 def test_episode_in_order_and_equal_to_the_env(observer, mode, checkpoint):
     """greedy-shipped: the committed DA-IQL-Cells checkpoint (per-action features, drones
-    choosing in turn), computed by each node from the messages as by the team in-process."""
+    choosing in turn), computed by each node from the messages as by the team in-process;
+    greedy-distilled: the committed DA-IQL-Distill checkpoint on the budget it was made for."""
+    budget = 2000.0
     if mode == 'greedy-shipped':
         mode, checkpoint = 'greedy', SHIPPED
-    _flown_as_in_the_env(observer, mode, checkpoint if mode == 'greedy' else None)
+    elif mode == 'greedy-distilled':
+        mode, checkpoint, budget = 'greedy', DISTILLED, 500.0
+    _flown_as_in_the_env(observer, mode, checkpoint if mode == 'greedy' else None, budget)
 
 
 def test_a_mission_on_another_grid_equals_the_env(observer):

@@ -65,18 +65,20 @@ def test_planners_are_compared_episode_by_episode(tmp_path):
             for seed in range(2)])
 
     paired = _rows(files['paired_csv'])
-    assert {(r['setting'], r['plumes'], r['method']) for r in paired} == {
-        (s.name, p, m) for s in settings() for p in s.plume_sets for m in methods
-        if m != C.REFERENCE}
+    # against the cost-aware greedy and against the look-ahead planner
+    assert {(r['reference'], r['setting'], r['plumes'], r['method']) for r in paired} == {
+        (ref, s.name, p, m) for ref in (C.REFERENCE, C.LOOKAHEAD) for s in settings()
+        for p in s.plume_sets for m in methods if m != ref}
     for r in paired:
         d = ratios(r['method'], r['setting'], r['plumes']) - \
-            ratios(C.REFERENCE, r['setting'], r['plumes'])
+            ratios(r['reference'], r['setting'], r['plumes'])
         assert int(r['episodes']) == d.size == 6
         assert float(r['diff_mean']) == pytest.approx(d.mean(), rel=1e-9, abs=1e-12)
         assert float(r['diff_lo']) <= float(r['diff_mean']) <= float(r['diff_hi'])
         assert float(r['wins']) == pytest.approx(np.mean((d < 0) + 0.5 * (d == 0)))
     md = open(files['summary_md']).read()
-    assert 'episode by episode' in md and '| rollout_variance |' in md
+    assert 'to greedy_variance_per_m, episode by episode' in md and '| rollout_variance |' in md
+    assert 'to rollout_variance, episode by episode' in md
     assert '2 seeds x 3 evaluation episodes' in md
     summary = _rows(files['summary_csv'])
     assert all(float(r['decide_ms_mean']) > 0 for r in summary)

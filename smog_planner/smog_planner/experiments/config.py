@@ -20,6 +20,7 @@ _M = MissionConfig()
 _GRID_FIELDS = ('grid_width', 'grid_height', 'resolution')
 PLANNERS = ('random', 'lawnmower', 'greedy_variance', 'greedy_variance_per_m')
 REFERENCE = 'greedy_variance_per_m'   # the best classical planner: what a learner must beat
+LOOKAHEAD = 'rollout_variance'        # the look-ahead planner: what it must beat next
 #: the committed DA-IQL-Cells checkpoint (train_config preset 'cells'), method 'shipped'
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.realpath(__file__))))
 SHIPPED = os.path.join(_PACKAGE_ROOT, 'checkpoints', 'da-iql-cells-3x2000.pt')
@@ -205,12 +206,12 @@ COMMANDS = {
                                                            'DA-IQL-Cells')),
     'budgets': (_budget_settings, PLANNERS + PAPER_METHODS),
     'hard': (_hard_settings, PLANNERS + ('DA-IQL-Diff', 'DA-IQL-Cells')),
-    'planners': (_bench_settings, PLANNERS + ('rollout_variance', 'DA-IQL-Distill')),
+    'planners': (_bench_settings, PLANNERS + (LOOKAHEAD, 'DA-IQL-Distill')),
     # the distillation's choices: DAgger vs behaviour cloning, soft vs one-hot targets, on
     # the tight budgets of both plume kinds
     'distill': (lambda: [s for s in _bench_settings() if s.name in ('hard-3x500-noise',
                                                                      'paper-3x500')],
-                (REFERENCE, 'rollout_variance') + tuple(DISTILLED)),
+                (REFERENCE, LOOKAHEAD) + tuple(DISTILLED)),
     'ablations': (lambda: [s for s in _hard_settings() if s.name == 'hard-3x500-noise'],
                   ('greedy_variance_per_m',) + ABLATIONS),
     # the paper's own protocol for its headline cell (Table II, alpha 0.3): with `--preset

@@ -15,6 +15,7 @@ from smog_drone_sim.background import PAPER_INITIAL_MAE
 from . import sweep
 from .config import (
     COMMANDS,
+    LOOKAHEAD,
     PAPER_TABLE_II,
     REFERENCE,
     Preset,
@@ -52,10 +53,10 @@ def result_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
     return rows
 
 
-def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
-    """One row per (setting, plume set, method) other than REFERENCE: over every episode of
-    every seed, the difference of its ratio to REFERENCE's on the same episode (mean, 95 %
-    t-CI, n) and the share of episodes with a lower ratio (`wins`; ties count half)."""
+def paired_rows(records: dict[str, dict], reference: str = REFERENCE) -> list[dict[str, Any]]:
+    """One row per (setting, plume set, method) other than `reference`: over every episode
+    of every seed, the difference of its ratio to the reference's on the same episode (mean,
+    95 % t-CI, n) and the share of episodes with a lower ratio (`wins`; ties count half)."""
     per: dict[tuple, dict[int, np.ndarray]] = {}
     for rec in records.values():
         job = rec['job']
@@ -64,12 +65,13 @@ def paired_rows(records: dict[str, dict]) -> list[dict[str, Any]]:
                 np.asarray(r['ratio'])
     rows = []
     for (setting, pset, method), seeds in per.items():
-        ref = per.get((setting, pset, REFERENCE))
-        if method == REFERENCE or ref is None or set(ref) != set(seeds):
+        ref = per.get((setting, pset, reference))
+        if method == reference or ref is None or set(ref) != set(seeds):
             continue
         d = np.concatenate([seeds[k] - ref[k] for k in sorted(seeds)])
         mean, lo, hi, n = sweep.mean_ci(d)
-        rows.append({'setting': setting, 'plumes': pset, 'method': method, 'episodes': n,
+        rows.append({'reference': reference, 'setting': setting, 'plumes': pset,
+                     'method': method, 'episodes': n,
                      'diff_mean': mean, 'diff_lo': lo, 'diff_hi': hi,
                      'wins': float(np.mean((d < 0) + 0.5 * (d == 0)))})
     return rows
@@ -113,7 +115,11 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
     have_ref = 'vs_reference' in have
     summary = sweep.summarise(rows, by=('preset', 'setting', 'plumes', 'method'),
                               values=tuple(v for v in VALUES if v in have))
-    paired = [{'preset': preset.name, **r} for r in paired_rows(records)]
+    settings_fn, methods = COMMANDS[command]
+    # paired with the cost-aware greedy, and with the look-ahead planner where it flew
+    references = (REFERENCE,) + ((LOOKAHEAD,) if LOOKAHEAD in methods else ())
+    paired = [{'preset': preset.name, **r} for ref in references
+              for r in paired_rows(records, ref)]
     files = {'results': os.path.join(out, 'results.csv'),
              'summary_csv': os.path.join(out, 'summary.csv'),
              'paired_csv': os.path.join(out, 'paired.csv'),
@@ -122,7 +128,6 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
     sweep.write_csv(files['results'], rows)
     sweep.write_csv(files['summary_csv'], summary)
     sweep.write_csv(files['paired_csv'], paired)
-    settings_fn, methods = COMMANDS[command]
     seeds = seeds_of(command, preset)
     settings = settings_fn() if settings is None else settings
     base, _, cells = preset.name.partition('-cells')
@@ -141,12 +146,12 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
           'Each cell: mean over seeds [95 % Student-t CI] of the per-seed mean over its '
           'episodes. ratio = MAE(x_a) / MAE(x_b); MAE in ppm.', '']
     by = {(s['setting'], s['plumes'], s['method']): s for s in summary}
-    pairs = {(p['setting'], p['plumes'], p['method']): p for p in paired}
+    pairs = {(p['reference'], p['setting'], p['plumes'], p['method']): p for p in paired}
     for pset in dict.fromkeys(p for s in settings for p in s.plume_sets):
         cols = [s for s in settings if pset in s.plume_sets]
         md += [f'## Plumes: {pset}', '']
-        if paired:
-            md += _paired_table(pairs, cols, pset, methods)
+        for ref in references if paired else ():
+            md += _paired_table(pairs, cols, pset, methods, ref)
         tables = [('ratio', 'MAE(x_a) / MAE(x_b)', '.4f'), ('mae_a', 'MAE(x_a) (ppm)', '.4f')]
         if have_ref:
             tables.append(('vs_reference', f'Paired difference of the ratio to {REFERENCE} on '
@@ -184,17 +189,17 @@ def write_experiment_report(command: str, preset: Preset, out: str, records: dic
     return files
 
 
-def _paired_table(pairs, cols, pset, methods) -> list[str]:
-    md = [f'### Paired difference of the ratio to {REFERENCE}, episode by episode', '',
+def _paired_table(pairs, cols, pset, methods, reference) -> list[str]:
+    md = [f'### Paired difference of the ratio to {reference}, episode by episode', '',
           'Mean over every episode of every seed [95 % t-CI] (negative: better than it), and '
           'the share of episodes with a lower ratio.', '',
           '| method | ' + ' | '.join(c.name for c in cols) + ' |', '|---|' + '---|' * len(cols)]
     for m in methods:
-        if m == REFERENCE:
+        if m == reference:
             continue
         cells = []
         for c in cols:
-            p = pairs.get((c.name, pset, m))
+            p = pairs.get((reference, c.name, pset, m))
             cells.append('-' if p is None else
                          f'{p["diff_mean"]:+.4f} [{p["diff_lo"]:+.4f}, {p["diff_hi"]:+.4f}], '
                          f'wins {100 * p["wins"]:.0f} % of {p["episodes"]}')

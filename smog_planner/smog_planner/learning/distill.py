@@ -5,7 +5,7 @@ budgets but simulates the rest of the mission for each of every drone's candidat
 cell-feature network (features.py) scores a cell in one small forward pass. Here the network
 learns to choose as the rollout does (Rusu et al. 2016, "Policy Distillation"), so that the
 result is an ordinary cell-feature checkpoint: `BatchedC51.save` / `load`, flown by
-policies.LearnedPolicy, fine-tunable with the DA reward (TrainConfig.init_checkpoint).
+policies.LearnedPolicy, a start for DA-reward training (TrainConfig.init_checkpoint).
 
     net, summary = distil(mission, 'plume:train', DistillConfig(), seed=0)
 
@@ -28,6 +28,15 @@ policies.LearnedPolicy, fine-tunable with the DA reward (TrainConfig.init_checkp
   EVAL_SEED0 = 10^4 + 100 seed + j, j < 100), plumes of `scenario` (for 'plume:train' the
   family's training plumes only, family.episode_plumes). Every val_every-th episode is held
   out: agreement with the teacher there is what the progress lines report.
+
+Measured (experiments `planners` and `distill`, quick preset: 600 episodes, 10 iterations,
+paired over 120 episodes): ahead of greedy per metre on every setting; +0.002 to +0.013
+behind the rollout where budgets are tight (0 inside the CI on three of six), ahead of it on
+the default mission; DAgger 0.009-0.015 ahead of cloning the teacher's states alone with as
+many episodes, soft targets 0.002-0.011 ahead of one-hot. Agreement with the teacher falls
+with the iterations (0.70 on its own states, 0.50 on the student's): the states the student
+reaches are the harder ones. A DA fine-tune from the checkpoint (6000 steps of train.py,
+epsilon 0.05) lost 0.04: the distilled Q are logits of the teacher's choice, not returns.
 """
 from __future__ import annotations
 
