@@ -26,10 +26,6 @@ export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
 export ROS_DISTRO=jazzy ROS_VERSION=2 ROS_PYTHON_VERSION=3
 # Small matrices dominate smog's science: one BLAS thread unless the user says otherwise.
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}
-# Where torch is given more (the paper preset trains on two), its OpenMP threads wait asleep:
-# spinning, one holds the core its partner needs whenever anything else runs (measured: a
-# 2-thread C51 update at 1.5 updates/s beside two busy processes, 80 with this).
-export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
 if [ "${1:-}" != "--no-overlay" ]; then
   if [ -f "$_smog_root/ros2_ws/install/setup.bash" ]; then
     # shellcheck disable=SC1091

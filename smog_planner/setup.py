@@ -11,6 +11,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/checkpoints', ['checkpoints/da-iql-cells-3x2000.pt',
                                                     'checkpoints/da-iql-distill-3x500.pt',
+                                                    'checkpoints/da-iql-distill-3x2000.pt',
                                                     'checkpoints/README.md']),
     ],
     install_requires=['setuptools'],

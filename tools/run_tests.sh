@@ -8,6 +8,11 @@ ruff check . || { echo "test: the linter failed (ruff check . --fix mends the [*
 # real time, pauses, timeouts), which a third worker fills. Each has its own ROS domain
 # (conftest.py); tests that start SITL instances share one (xdist_group 'sitl'), and so do
 # each fault-table configuration's cases (tests/test_faults.py).
+# The workers oversubscribe the cores by design, so where torch is given two threads (the
+# training benchmark, the paper preset) its OpenMP threads wait asleep: spinning, one holds
+# the core its partner needs (measured beside busy processes: a 2-thread C51 update at 1.5
+# updates/s, 80 with this; alone, though, 66 against 92, so it is not the product's default).
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
 python -m pytest -n "${SMOG_TEST_WORKERS:-3}" --dist loadgroup "$@"
 rc=$?
 # pytest's 5 means it collected nothing: for this project that is a failure, not a pass.

@@ -138,8 +138,9 @@ def _paper() -> TrainConfig:
     """Paper Table I / V.A: default mission (3 drones, 2000 m, alpha 0.3, difference rewards),
     C51 defaults (lr 1e-5, batch 128, buffer 3e5, gamma 0.99, target update 3, epsilon 0.1),
     1e5 steps, evaluation every 1000 steps on 10 fixed episodes (seeds 0..9).  Two torch
-    threads: on the 2-core development machine 108 steps/s against 66 with one (1e5 steps
-    in about 16 min instead of 25)."""
+    threads: on an idle 2-core machine about 92 steps/s against 66 with one (1e5 steps in
+    about 18 min instead of 25), but beside other busy processes one thread is faster (a
+    C51 update measured at 25 per s on two threads against 70 on one)."""
     return TrainConfig(mission=MissionConfig(), total_steps=100_000, c51={}, eval_every=1000,
                        eval_episodes=10, checkpoint_every=5000, out="runs/paper", preset="paper",
                        threads=2)
