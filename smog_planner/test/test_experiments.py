@@ -134,3 +134,16 @@ def test_the_shipped_checkpoint_is_evaluated_beside_the_planners(tmp_path):
     # the learned planner flies the default mission far better than random
     by = {(r['method'], r['plumes']): float(r['ratio']) for r in rows}
     assert by[('shipped', 'fft07')] < 0.5 * by[('random', 'fft07')]
+
+
+def test_the_protocol_reports_the_papers_table_ii_beside_its_own_rows(tmp_path):
+    files = E.run_command('protocol', MICRO, str(tmp_path / 'protocol'), workers=0,
+                          log=lambda s: None)
+    assert {r['method'] for r in _rows(files['results'])} == {
+        'random', C.REFERENCE, 'DA-IQL-Diff'}
+    assert {r['setting'] for r in _rows(files['results'])} == {'paper-3x2000-a0.3'}
+    md = open(files['summary_md']).read()
+    # in ppm, and as a ratio to the paper's own initial error (2.154 ppm at alpha 0.3)
+    assert '| DA-IQL-Diff, paper Table II | 0.1390 +- 0.0200 |' in md
+    assert f'| random, paper Table II | {1.283 / 2.154:.4f} +- {0.235 / 2.154:.4f} |' in md
+    assert '| initial error, paper Table II | 2.154 |' in md
