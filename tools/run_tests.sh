@@ -13,7 +13,8 @@ ruff check . || { echo "test: the linter failed (ruff check . --fix mends the [*
 # the core its partner needs (measured beside busy processes: a 2-thread C51 update at 1.5
 # updates/s, 80 with this; alone, though, 66 against 92, so it is not the product's default).
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
-python -m pytest -n "${SMOG_TEST_WORKERS:-3}" --dist loadgroup "$@"
+# The slowest tests are listed at the end: where the run's time goes, in every CI log.
+python -m pytest -n "${SMOG_TEST_WORKERS:-3}" --dist loadgroup --durations=25 "$@"
 rc=$?
 # pytest's 5 means it collected nothing: for this project that is a failure, not a pass.
 [ "$rc" -eq 5 ] && echo "test: pytest collected no tests" >&2
