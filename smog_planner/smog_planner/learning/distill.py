@@ -31,7 +31,7 @@ policies.LearnedPolicy, a start for DA-reward training (TrainConfig.init_checkpo
 
 Measured (experiments `planners` and `distill`, quick preset: 600 episodes, 10 iterations,
 paired over 120 episodes): ahead of greedy per metre on every setting; +0.002 to +0.013
-behind the rollout where budgets are tight (0 inside the CI on three of six), ahead of it on
+behind the rollout where budgets are tight (0 inside the CI on four of six), ahead of it on
 the default mission; DAgger 0.009-0.015 ahead of cloning the teacher's states alone with as
 many episodes, soft targets 0.002-0.011 ahead of one-hot. Agreement with the teacher falls
 with the iterations (0.70 on its own states, 0.50 on the student's): the states the student
